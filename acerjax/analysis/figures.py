@@ -1,0 +1,115 @@
+"""Paper-style figures of a sweep (Figs. 5–9 octopus, 11–13 half-cheetah)."""
+
+from __future__ import annotations
+
+import pathlib
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from acerjax.analysis.curves import SettingCurves  # noqa: E402
+
+_FIXED_POINT = "fixed_point"
+
+
+def _sorted(curves: dict[str, SettingCurves]) -> list[SettingCurves]:
+    """Fixed point first, then the constants from large to small."""
+
+    def key(c: SettingCurves):
+        if c.setting == _FIXED_POINT:
+            return (0, 0.0)
+        try:
+            return (1, -float(c.setting.split("_", 1)[1]))
+        except (IndexError, ValueError):
+            return (2, 0.0)
+
+    return sorted(curves.values(), key=key)
+
+
+def _style(c: SettingCurves) -> dict:
+    if c.setting == _FIXED_POINT:
+        return {"color": "black", "lw": 2.0, "label": "fixed point"}
+    return {"lw": 1.2, "label": c.setting.replace("const_", "β = ")}
+
+
+def _save(fig, out_dir: pathlib.Path, name: str) -> pathlib.Path:
+    path = out_dir / f"{name}.png"
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_sweep(
+    curves: dict[str, SettingCurves],
+    out_dir: str | pathlib.Path,
+    *,
+    prefix: str,
+    x_label: str = "episode",
+    with_success: bool = True,
+) -> list[pathlib.Path]:
+    """Writes the paper's figures for one sweep as PNG files.
+
+    Args:
+      curves: ``learning_curves(...)`` output.
+      out_dir: folder for the PNGs (created).
+      prefix: file-name prefix, e.g. ``"octopus"``.
+      x_label: label of the x axis.
+      with_success: draw the efficiency figure (octopus; the cheetah has no goal).
+
+    Returns:
+      The paths written: ``{prefix}_return``, ``_efficiency``, ``_duration``,
+      ``_duration_fp`` (one-sigma band), ``_return_fp`` and ``_step_sizes``.
+    """
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ordered = _sorted(curves)
+    paths = []
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for c in ordered:
+        ax.plot(c.episode, c.return_mean, **_style(c))
+    ax.set(xlabel=x_label, ylabel="average reward (episode return)")
+    ax.legend(fontsize=8)
+    paths.append(_save(fig, out, f"{prefix}_return"))
+
+    if with_success:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for c in ordered:
+            ax.plot(c.episode, c.success, **_style(c))
+        ax.set(xlabel=x_label, ylabel="efficiency (ratio of runs reaching the goal)")
+        ax.set_ylim(-0.02, 1.02)
+        ax.legend(fontsize=8)
+        paths.append(_save(fig, out, f"{prefix}_efficiency"))
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for c in ordered:
+        ax.plot(c.episode, c.length_mean, **_style(c))
+    ax.set(xlabel=x_label, ylabel="duration [steps]")
+    ax.legend(fontsize=8)
+    paths.append(_save(fig, out, f"{prefix}_duration"))
+
+    if _FIXED_POINT in curves:
+        fp = curves[_FIXED_POINT]
+        for name, mean, std, label in (
+            ("duration_fp", fp.length_mean, fp.length_std, "duration [steps]"),
+            ("return_fp", fp.return_mean, fp.return_std, "episode return"),
+        ):
+            fig, ax = plt.subplots(figsize=(6, 4))
+            ax.plot(fp.episode, mean, color="black", label="fixed point (mean)")
+            ax.fill_between(
+                fp.episode, mean - std, mean + std, alpha=0.3, label="one sigma"
+            )
+            ax.set(xlabel=x_label, ylabel=label)
+            ax.legend(fontsize=8)
+            paths.append(_save(fig, out, f"{prefix}_{name}"))
+
+        fig, ax = plt.subplots(figsize=(6, 4))
+        ax.semilogy(fp.episode, fp.actor_step_size, label="actor")
+        ax.semilogy(fp.episode, fp.critic_step_size, label="critic")
+        ax.set(xlabel=x_label, ylabel="step-size (geometric mean, eq. 21)")
+        ax.legend(fontsize=8)
+        paths.append(_save(fig, out, f"{prefix}_step_sizes"))
+    return paths

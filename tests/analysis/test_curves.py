@@ -1,0 +1,76 @@
+"""Learning-curve aggregation against hand-computed values."""
+
+import csv
+
+import numpy as np
+import pytest
+
+from acerjax.analysis import (
+    CURVE_COLUMNS,
+    geometric_mean,
+    learning_curves,
+    plot_sweep,
+    read_curves_csv,
+)
+
+
+def _rows():
+    # Two seeds of "fixed_point" (seed 1 has one episode fewer) and one constant.
+    rows = []
+    data = {
+        ("fixed_point", 0): [(-10.0, 500, 0, 0.5, 0.1), (2.0, 100, 1, 0.25, 0.01)],
+        ("fixed_point", 1): [(-20.0, 400, 0, 0.125, 0.001)],
+        ("const_1e-02", 0): [(-30.0, 500, 0, 1e-2, 1e-2)],
+    }
+    for (setting, seed), eps in data.items():
+        for e, (ret, length, success, a, c) in enumerate(eps):
+            rows.append(
+                dict(
+                    zip(
+                        CURVE_COLUMNS,
+                        (setting, seed, e, ret, length, bool(success), a, c),
+                        strict=True,
+                    )
+                )
+            )
+    return rows
+
+
+def test_geometric_mean_matches_eq21_and_ignores_bad_values():
+    # exp(mean(ln [1e-2, 1e-4])) = 1e-3 exactly in exact arithmetic.
+    assert geometric_mean(np.array([1e-2, 1e-4])) == pytest.approx(1e-3)
+    assert geometric_mean(np.array([1e-2, np.nan, 0.0, 1e-4])) == pytest.approx(1e-3)
+
+
+def test_curves_average_over_seeds_and_truncate_to_complete_episodes():
+    curves = learning_curves(_rows())
+    fp = curves["fixed_point"]
+    assert fp.seeds == 2 and fp.episode.tolist() == [0]  # seed 1 lacks episode 1
+    assert fp.return_mean[0] == pytest.approx(-15.0)
+    assert fp.return_std[0] == pytest.approx(5.0)
+    assert fp.length_mean[0] == pytest.approx(450.0)
+    assert fp.actor_step_size[0] == pytest.approx(np.sqrt(0.5 * 0.125))
+    assert fp.success[0] == 0.0
+    assert curves["const_1e-02"].return_mean.tolist() == [-30.0]
+
+
+def test_smoothing_is_a_trailing_mean():
+    rows = [r for r in _rows() if r["seed"] == 0 and r["setting"] == "fixed_point"]
+    c = learning_curves(rows, smooth=2)["fixed_point"]
+    assert c.return_mean.tolist() == pytest.approx([-10.0, -4.0])
+    assert c.success.tolist() == pytest.approx([0.0, 0.5])
+    assert c.actor_step_size[1] == pytest.approx(np.sqrt(0.5 * 0.25))
+
+
+def test_csv_round_trip_and_figures(tmp_path):
+    path = tmp_path / "curves.csv"
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=CURVE_COLUMNS)
+        w.writeheader()
+        w.writerows(_rows())
+    curves = learning_curves(read_curves_csv(path))
+    assert curves["fixed_point"].return_mean[0] == pytest.approx(-15.0)
+    paths = plot_sweep(curves, tmp_path / "fig", prefix="octopus")
+    assert len(paths) == 6
+    for p in paths:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 5000
