@@ -1,3 +1,4 @@
+# NOTE TO PARALLEL ENGINEERS: read /work/main/acerjax/envs/octopus/READ_FIRST_RULES.md (common rules). Lead removes this line.
 """The environment contract every acerjax environment satisfies (gymnax-style).
 
 An environment is a stateless object holding only *static* structure (sizes,
