@@ -1,0 +1,39 @@
+"""Experiment infrastructure: chunked runs with checkpoint/resume, progress, CSV.
+
+Generic over pytrees: the learner's vmapped carry (parameters, optimizer and
+fixed-point states, replay databases, environment states, typed PRNG keys,
+counters, metrics) is saved after every jitted chunk and restored bit for bit.
+"""
+
+from acerjax.experiment.checkpoint import (
+    CheckpointError,
+    check_config,
+    read_manifest,
+    restore_checkpoint,
+    save_checkpoint,
+)
+from acerjax.experiment.csvlog import CsvLogger
+from acerjax.experiment.fingerprint import (
+    config_differences,
+    config_fingerprint,
+    describe_config,
+)
+from acerjax.experiment.progress import ChunkProgress
+from acerjax.experiment.runner import RunResult, run_chunks
+from acerjax.experiment.store import CheckpointStore
+
+__all__ = [
+    "CheckpointError",
+    "CheckpointStore",
+    "ChunkProgress",
+    "CsvLogger",
+    "RunResult",
+    "check_config",
+    "config_differences",
+    "config_fingerprint",
+    "describe_config",
+    "read_manifest",
+    "restore_checkpoint",
+    "run_chunks",
+    "save_checkpoint",
+]

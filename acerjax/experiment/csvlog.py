@@ -1,0 +1,161 @@
+"""A resumable CSV metrics log: fixed columns, rows tagged with their chunk.
+
+Every row carries the chunk that produced it in a leading ``chunk`` column, so
+that a resumed run can :meth:`CsvLogger.rewind` the file to the chunks its
+checkpoint covers and re-log the rest; an interrupted-then-resumed run then
+leaves the same file, byte for byte, as an uninterrupted one. Floats are
+written as the shortest text that reads back to the same value of their dtype.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import pathlib
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+CHUNK = "chunk"
+
+
+class CsvLogger:
+    """Appends metric rows to a CSV file with a fixed header.
+
+    Example:
+      >>> import tempfile
+      >>> path = pathlib.Path(tempfile.mkdtemp()) / "log.csv"
+      >>> log = CsvLogger(path, ["learner", "return"])
+      >>> log.rewind(0)
+      >>> log.append(0, [{"learner": 0, "return": 1.5}, {"learner": 1, "return": 2}])
+      >>> log.append(1, [{"learner": 0, "return": 0.25}, {"learner": 1, "return": 3}])
+      >>> log.rewind(1)  # e.g. resuming from the checkpoint of chunk 0
+      >>> print(path.read_text(), end="")
+      chunk,learner,return
+      0,0,1.5
+      0,1,2
+    """
+
+    def __init__(self, path: str | os.PathLike, columns: Sequence[str]):
+        """Sets up a log; nothing is written until :meth:`rewind` or :meth:`append`.
+
+        Args:
+          path: the CSV file.
+          columns: the metric columns, in order; ``"chunk"`` is prepended.
+
+        Raises:
+          ValueError: ``columns`` is empty, has duplicates, or names ``"chunk"``.
+        """
+        columns = tuple(columns)
+        if not columns:
+            raise ValueError("columns must not be empty")
+        if len(set(columns)) != len(columns):
+            raise ValueError(f"columns has duplicates: {columns}")
+        if CHUNK in columns:
+            raise ValueError(f"columns must not contain {CHUNK!r}; it is added")
+        self.path = pathlib.Path(path)
+        self.columns = columns
+        self.header = (CHUNK, *columns)
+        self._checked = False
+
+    def rewind(self, next_chunk: int) -> None:
+        """Drops every row of chunks >= ``next_chunk`` (and any torn last line).
+
+        Creates the file with its header if it does not exist. The rewrite is
+        atomic (a temporary file renamed over the old one).
+
+        Args:
+          next_chunk: the first chunk that will be logged again; 0 empties the
+            log down to its header.
+
+        Raises:
+          ValueError: the existing file has a different header.
+        """
+        kept = [r for r in self._read_rows() if int(r[0]) < next_chunk]
+        buf = io.StringIO()
+        writer = csv.writer(buf, lineterminator="\n")
+        writer.writerow(self.header)
+        writer.writerows(kept)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
+        with open(tmp, "w", newline="") as f:
+            f.write(buf.getvalue())
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, self.path)
+        self._checked = True
+
+    def append(self, chunk: int, rows: Sequence[Mapping[str, Any]]) -> None:
+        """Appends the rows of one chunk and flushes them to disk.
+
+        Args:
+          chunk: the chunk the rows belong to.
+          rows: dicts with exactly the logger's columns as keys; values are
+            numbers, strings, booleans or 0-d arrays.
+
+        Raises:
+          ValueError: a row has missing or extra keys, or a non-scalar value;
+            the existing file has a different header.
+        """
+        lines = [[str(int(chunk)), *self._format_row(row)] for row in rows]
+        if not self._checked:
+            self._read_rows()  # checks the header of an existing file
+            self._checked = True
+        new_file = not self.path.exists() or self.path.stat().st_size == 0
+        buf = io.StringIO()
+        writer = csv.writer(buf, lineterminator="\n")
+        if new_file:
+            writer.writerow(self.header)
+        writer.writerows(lines)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.path, "a", newline="") as f:
+            f.write(buf.getvalue())
+            f.flush()
+            os.fsync(f.fileno())
+
+    def _format_row(self, row: Mapping[str, Any]) -> list[str]:
+        if set(row) != set(self.columns):
+            missing = [c for c in self.columns if c not in row]
+            extra = [k for k in row if k not in self.columns]
+            raise ValueError(f"row has missing columns {missing}, extra {extra}")
+        return [_format_value(row[c], c) for c in self.columns]
+
+    def _read_rows(self) -> list[list[str]]:
+        """Reads the data rows, checking the header and dropping a torn line."""
+        if not self.path.exists():
+            return []
+        text = self.path.read_text()
+        if not text:
+            return []
+        if not text.endswith("\n"):
+            # A kill during append leaves a line without its newline: drop it.
+            text = text[: text.rfind("\n") + 1]
+        records = list(csv.reader(io.StringIO(text)))
+        if not records:
+            return []
+        if tuple(records[0]) != self.header:
+            raise ValueError(
+                f"{self.path} has columns {records[0]}, expected {list(self.header)}"
+            )
+        return [r for r in records[1:] if len(r) == len(self.header)]
+
+
+def _format_value(value: Any, column: str) -> str:
+    if hasattr(value, "shape") and hasattr(value, "dtype"):
+        arr = np.asarray(value)
+        if arr.shape != ():
+            raise ValueError(f"column {column!r}: value has shape {arr.shape}")
+        if arr.dtype.itemsize < 4 and arr.dtype.kind in "fV":
+            arr = arr.astype(np.float32)  # bfloat16/float16: exact in float32
+        if np.issubdtype(arr.dtype, np.floating):
+            # NumPy prints the shortest text that reads back to the same value
+            # of *its* dtype: 0.1 for float32(0.1), not 0.10000000149011612.
+            return str(arr[()])
+        value = arr.item()
+    if isinstance(value, bool | int | str):
+        return str(value)
+    if isinstance(value, float):
+        return repr(value)
+    raise ValueError(f"column {column!r}: cannot log a {type(value).__name__}")

@@ -1,0 +1,183 @@
+"""Run a learner as a sequence of jitted chunks, checkpointing after each one.
+
+    carry = init_fn()                          # or: restore the last checkpoint
+    for c in range(first, total_chunks):
+        carry, metrics = chunk_fn(carry)       # jitted, e.g. jit(vmap(chunk))
+        save {carry, metrics} as checkpoint c  # atomic; the commit point
+        on_chunk(c, carry, metrics)            # host-side logging
+        progress.update(metrics)
+
+Rerunning the same command resumes: the newest committed checkpoint ``c`` is
+restored (verified bit for bit), the logs are rewound to the chunks before
+``c`` and ``on_chunk(c, ...)`` is replayed from the checkpoint (it holds chunk
+``c``'s metrics), then chunk ``c + 1`` runs. Logging after the commit and
+replaying on resume means every chunk is logged exactly once whatever instant a
+kill hits, so an interrupted-then-resumed run logs the same rows as an
+uninterrupted one, and (the restored carry being bit-identical and the chunk
+program the same) ends in the same state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+from collections.abc import Callable
+from typing import Any, Generic, TypeVar
+
+import jax
+import jax.numpy as jnp
+
+from acerjax.experiment import checkpoint
+from acerjax.experiment.progress import ChunkProgress
+from acerjax.experiment.store import CheckpointStore
+
+_log = logging.getLogger(__name__)
+
+Carry = TypeVar("Carry")
+Metrics = Any
+
+
+@dataclasses.dataclass(frozen=True)
+class RunResult(Generic[Carry]):
+    """What :func:`run_chunks` returns.
+
+    Attributes:
+      carry: the carry after the last chunk.
+      metrics: the last chunk's metrics.
+      resumed_from: the chunk whose checkpoint this process started from, or
+        ``None`` for a fresh start.
+      chunks_run: how many chunks this process computed.
+    """
+
+    carry: Carry
+    metrics: Metrics
+    resumed_from: int | None
+    chunks_run: int
+
+
+def run_chunks(
+    chunk_fn: Callable[[Carry], tuple[Carry, Metrics]],
+    init_fn: Callable[[], Carry],
+    *,
+    total_chunks: int,
+    ckpt_dir: str | os.PathLike,
+    config: Any,
+    keep: int = 2,
+    on_chunk: Callable[[int, Carry, Metrics], None] | None = None,
+    on_rewind: Callable[[int], None] | None = None,
+    progress: ChunkProgress | None = None,
+) -> RunResult[Carry]:
+    """Runs ``total_chunks`` chunks, resuming from the newest checkpoint.
+
+    Args:
+      chunk_fn: one chunk, already jitted: ``carry -> (carry, metrics)``. It
+        must be deterministic given the carry (keys live in the carry) for a
+        resumed run to equal an uninterrupted one.
+      init_fn: builds the initial carry (called only on a fresh start; on
+        resume it is only traced, by ``jax.eval_shape``, for the structure).
+      total_chunks: the run's length in chunks; a resumed run whose checkpoint
+        is already the last chunk returns at once.
+      ckpt_dir: the checkpoint directory of this run.
+      config: the run's configuration; a checkpoint written under another
+        configuration is refused (:class:`CheckpointError` naming the fields).
+      keep: how many of the newest checkpoints are kept.
+      on_chunk: ``on_chunk(c, carry, metrics)`` after chunk ``c`` is committed,
+        e.g. appending CSV rows.
+      on_rewind: ``on_rewind(n)`` once before anything is logged: forget what
+        was logged for chunks >= ``n`` (0 on a fresh start), e.g.
+        :meth:`CsvLogger.rewind`.
+      progress: a progress bar to drive, or ``None``.
+
+    Returns:
+      A :class:`RunResult`: the final carry and metrics, where this process
+      resumed from and how many chunks it ran.
+
+    Raises:
+      ValueError: ``total_chunks`` or ``keep`` is not a positive int, or the
+        directory holds a checkpoint past ``total_chunks``.
+      CheckpointError: the newest checkpoint is corrupt, partial, from another
+        configuration, or has another structure than ``init_fn``'s carry.
+
+    Example:
+      >>> import tempfile
+      >>> @jax.jit
+      ... def chunk_fn(carry):
+      ...     carry = carry + 1
+      ...     return carry, {"train/value": carry}
+      >>> result = run_chunks(
+      ...     chunk_fn, lambda: jnp.zeros((), jnp.int32),
+      ...     total_chunks=3, ckpt_dir=tempfile.mkdtemp(), config={"lr": 0.1})
+      >>> int(result.carry), result.resumed_from, result.chunks_run
+      (3, None, 3)
+    """
+    for name, value in (("total_chunks", total_chunks), ("keep", keep)):
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+    store = CheckpointStore(ckpt_dir, keep=keep)
+    for partial in store.discard_partial():  # saves a kill cut short
+        _log.warning("removed the partial checkpoint %s", partial)
+    last = store.latest()
+
+    if last is None:
+        carry, metrics, first = _strong(init_fn()), None, 0
+        if on_rewind is not None:
+            on_rewind(0)
+    else:
+        if last >= total_chunks:
+            raise ValueError(
+                f"total_chunks={total_chunks}, but {store.directory} already holds "
+                f"the checkpoint of chunk {last}: a longer run's directory?"
+            )
+        # Refuse a foreign checkpoint before tracing the learner for templates.
+        checkpoint.check_config(store.path(last), config)
+        # Structure only: tracing init_fn/chunk_fn costs no device work. The
+        # weak-type flags are dropped as _strong drops them from a real carry.
+        carry_like = jax.tree.map(
+            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), jax.eval_shape(init_fn)
+        )
+        _, metrics_like = jax.eval_shape(chunk_fn, carry_like)
+        like = {"carry": carry_like, "metrics": metrics_like}
+        saved = store.restore(last, like, config=config)
+        _log.info("resuming from the checkpoint of chunk %d in %s", last, ckpt_dir)
+        carry, metrics, first = saved["carry"], saved["metrics"], last + 1
+        if on_rewind is not None:
+            on_rewind(last)
+        if on_chunk is not None:
+            on_chunk(last, carry, metrics)
+
+    chunks_run = 0
+    if progress is not None:
+        progress.start(first_chunk=first, total_chunks=total_chunks)
+    try:
+        for chunk in range(first, total_chunks):
+            carry, metrics = chunk_fn(carry)
+            carry = _strong(carry)
+            store.save(chunk, {"carry": carry, "metrics": metrics}, config=config)
+            chunks_run += 1
+            if on_chunk is not None:
+                on_chunk(chunk, carry, metrics)
+            if progress is not None:
+                progress.update(metrics)
+    finally:
+        if progress is not None:
+            progress.close()
+    return RunResult(carry, metrics, last, chunks_run)
+
+
+def _strong(tree: Carry) -> Carry:
+    """Makes every leaf a strongly typed ``jax.Array``.
+
+    A restored carry is strongly typed (checkpoints store dtypes, not JAX's
+    weak-type flag); stripping weak types from a fresh carry as well makes
+    ``chunk_fn`` see the same input types, hence run the same program, in a
+    fresh and in a resumed run.
+    """
+
+    def strong(x):
+        if hasattr(x, "dtype") and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+            return x
+        x = jnp.asarray(x)
+        return jnp.asarray(x, dtype=x.dtype) if x.weak_type else x
+
+    return jax.tree.map(strong, tree)

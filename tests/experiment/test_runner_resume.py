@@ -1,0 +1,105 @@
+"""A run SIGKILLed at several instants, then resumed, equals an uninterrupted run.
+
+Each step runs ``toy_resumable_run.py`` in a fresh process, as a user would
+rerun the same command; the ``--die-*`` flags pick where the process kills
+itself (inside a save, after a commit, while logging).
+"""
+
+import json
+import os
+import pathlib
+import shutil
+import signal
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from acerjax.experiment import checkpoint as ckpt_module
+
+SCRIPT = pathlib.Path(__file__).with_name("toy_resumable_run.py")
+REPO = pathlib.Path(__file__).resolve().parents[2]
+
+
+def _run(workdir: pathlib.Path, *flags: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    env.setdefault("ACERJAX_JAX_CACHE", str(REPO / ".jax_cache"))
+    return subprocess.run(
+        [sys.executable, str(SCRIPT), "--workdir", str(workdir), *flags],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=REPO,
+        timeout=120,
+    )
+
+
+def _summary(proc: subprocess.CompletedProcess) -> dict:
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _assert_killed(proc: subprocess.CompletedProcess):
+    assert proc.returncode == -signal.SIGKILL, (proc.returncode, proc.stderr[-3000:])
+
+
+def _committed(workdir: pathlib.Path) -> list[str]:
+    return sorted(p.name for p in (workdir / "ckpt").iterdir() if p.name[0] != ".")
+
+
+def _staging(workdir: pathlib.Path) -> list[pathlib.Path]:
+    ckpt = workdir / "ckpt"
+    return [p for p in ckpt.iterdir() if ckpt_module.STAGING_MARK in p.name]
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    workdir = tmp_path_factory.mktemp("uninterrupted")
+    summary = _summary(_run(workdir))
+    assert summary == {"resumed_from": None, "chunks_run": 6}
+    return workdir
+
+
+def test_killed_and_resumed_run_equals_uninterrupted(reference, tmp_path):
+    # 1. Killed inside the save of chunk 2, after orbax wrote the arrays but
+    #    before the manifest: a staging dir with data, no checkpoint 2.
+    _assert_killed(_run(tmp_path, "--die-during-save", "2"))
+    (staging,) = _staging(tmp_path)
+    assert staging.name.startswith(".chunk_000002")
+    assert (staging / ckpt_module.STATE).is_dir()
+    assert not (staging / ckpt_module.MANIFEST).exists()
+    assert _committed(tmp_path) == ["chunk_000000", "chunk_000001"]
+
+    # 2. Resumes from chunk 1 (never from the partial 2), is killed while
+    #    logging chunk 3: one of its rows written, a torn line after it.
+    _assert_killed(_run(tmp_path, "--die-in-hook", "3"))
+    assert _staging(tmp_path) == []
+    assert _committed(tmp_path) == ["chunk_000002", "chunk_000003"]
+    assert not (tmp_path / "log.csv").read_text().endswith("\n")
+
+    # 3. Resumes from 3, killed right after committing chunk 4 (not yet
+    #    pruned, not yet logged).
+    _assert_killed(_run(tmp_path, "--die-after-save", "4"))
+    assert _committed(tmp_path) == ["chunk_000002", "chunk_000003", "chunk_000004"]
+    assert "\n4," not in (tmp_path / "log.csv").read_text()
+
+    # 4. Resumes from 4 and finishes.
+    summary = _summary(_run(tmp_path))
+    assert summary == {"resumed_from": 4, "chunks_run": 1}
+    assert _committed(tmp_path) == ["chunk_000004", "chunk_000005"]
+
+    assert (tmp_path / "log.csv").read_bytes() == (reference / "log.csv").read_bytes()
+    got, want = np.load(tmp_path / "final.npz"), np.load(reference / "final.npz")
+    assert sorted(got.files) == sorted(want.files)
+    assert any("key" in name for name in want.files)
+    for name in want.files:
+        np.testing.assert_array_equal(got[name], want[name], err_msg=name)
+
+
+def test_rerunning_a_finished_run_changes_nothing(reference, tmp_path):
+    shutil.copytree(reference, tmp_path, dirs_exist_ok=True)
+    log_before = (tmp_path / "log.csv").read_bytes()
+    summary = _summary(_run(tmp_path))
+    assert summary == {"resumed_from": 5, "chunks_run": 0}
+    assert (tmp_path / "log.csv").read_bytes() == log_before
