@@ -1,0 +1,39 @@
+"""Whole-pytree reductions used by the fixed-point method.
+
+The reduction accumulates in at least float32 (bf16 leaves are upcast) and
+returns a float32 scalar, so the statistics of the step-size method have a fixed
+dtype whatever the parameters' dtype.
+"""
+
+from __future__ import annotations
+
+import functools
+import operator
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+STAT_DTYPE = jnp.float32
+
+
+def acc_dtype(dtype: jax.typing.DTypeLike) -> jnp.dtype:
+    """The dtype gradient sums of a leaf of ``dtype`` are kept in (≥ float32)."""
+    return jnp.promote_types(dtype, jnp.float32)
+
+
+def tree_sums(fn, *trees: Any) -> jax.Array:
+    """``[Σ_leaves Σ_i p_k[i] for p_k in fn(*leaves)]`` as a float32 ``[k]`` array.
+
+    ``fn`` maps corresponding leaves (upcast to ≥ float32) to a tuple of ``k``
+    element-wise products. Each product is reduced on its own (XLA merges sibling
+    reductions that share inputs; stacking them first would materialise a
+    ``[k, ...]`` copy on CPU), then the per-leaf results are added.
+    """
+
+    def leaf(*xs):
+        dt = functools.reduce(jnp.promote_types, [acc_dtype(x.dtype) for x in xs])
+        products = fn(*(x.astype(dt) for x in xs))
+        return jnp.stack([jnp.sum(q).astype(STAT_DTYPE) for q in products])
+
+    return functools.reduce(operator.add, jax.tree.leaves(jax.tree.map(leaf, *trees)))
