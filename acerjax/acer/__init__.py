@@ -1,0 +1,102 @@
+"""Actor–critic with experience replay (Wawrzyński & Tanwani 2013, Algorithms 2, 4)."""
+
+from acerjax.acer.config import (
+    AcerConfig,
+    AcerHParams,
+    FixedPointSettings,
+    canonicalize_hparams,
+    k_max_for_tail,
+    validate_hparams,
+)
+from acerjax.acer.estimators import (
+    coefficient_from_log_ratios,
+    randomized_truncated_coefficient,
+    sample_truncation,
+)
+from acerjax.acer.faults import FaultState, all_finite
+from acerjax.acer.intensity import ConstantIntensity, IntensitySchedule, LinearRamp
+from acerjax.acer.networks import AcerNetworks, make_acer_networks, make_mlp
+from acerjax.acer.policies import (
+    GaussianPolicy,
+    PolicyParams,
+    SoftmaxPolicy,
+    make_policy,
+)
+from acerjax.acer.presets import half_cheetah_preset, octopus_preset
+from acerjax.acer.replay import (
+    ReplayBuffer,
+    Transition,
+    TransitionLayout,
+    Window,
+    buffer_add,
+    buffer_init,
+    read_window,
+    sample_offset,
+)
+from acerjax.acer.replay_step import (
+    AgentState,
+    ReplayInfo,
+    ReplayStepSpec,
+    agent_init,
+    current_step_sizes,
+    make_optimizers,
+    make_replay_step,
+)
+from acerjax.acer.sweep import hparam_grid, setting_name, setting_names, stack_hparams
+from acerjax.acer.train import (
+    EpisodeTable,
+    Learner,
+    LearnerState,
+    make_learner,
+    make_train,
+)
+
+__all__ = [
+    "AcerConfig",
+    "AcerHParams",
+    "AcerNetworks",
+    "AgentState",
+    "ConstantIntensity",
+    "EpisodeTable",
+    "FaultState",
+    "FixedPointSettings",
+    "GaussianPolicy",
+    "IntensitySchedule",
+    "Learner",
+    "LearnerState",
+    "LinearRamp",
+    "PolicyParams",
+    "ReplayBuffer",
+    "ReplayInfo",
+    "ReplayStepSpec",
+    "SoftmaxPolicy",
+    "Transition",
+    "TransitionLayout",
+    "Window",
+    "agent_init",
+    "all_finite",
+    "buffer_add",
+    "buffer_init",
+    "canonicalize_hparams",
+    "coefficient_from_log_ratios",
+    "current_step_sizes",
+    "half_cheetah_preset",
+    "hparam_grid",
+    "k_max_for_tail",
+    "make_acer_networks",
+    "make_learner",
+    "make_mlp",
+    "make_optimizers",
+    "make_policy",
+    "make_replay_step",
+    "make_train",
+    "octopus_preset",
+    "randomized_truncated_coefficient",
+    "read_window",
+    "sample_offset",
+    "sample_truncation",
+    "setting_name",
+    "setting_names",
+    "stack_hparams",
+    "validate_hparams",
+]

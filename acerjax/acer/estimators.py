@@ -1,0 +1,165 @@
+"""Randomised truncated estimators (eqs. 8 and 9): K sampling and the coefficient z.
+
+For a sampled database index i and K ~ Geom(ρ), both estimators multiply one
+gradient by the same scalar
+
+    z = Σ_{k=0}^{K} α^k d_{i+k}(ν) · min{Π_{j=0}^{k} π(a_{i+j}; s_{i+j}, θ)/π_{i+j}, b},
+    d_j(ν) = r_j + γ V̄(s_{j+1}; ν) − V̄(s_j; ν),
+
+    φ̂ᵢ = ∇_θ ln π(aᵢ; sᵢ, θ) · z   (eq. 8),     ψ̂ᵢ = ∇_ν V̄(sᵢ; ν) · z   (eq. 9).
+
+The sum runs over a fixed window of W = K_max + 1 tuples starting at i, with
+masks: it stops at the first tuple after which the trajectory cannot continue
+(end of episode, newest tuple in the database) and at the window's end.
+A terminal s_{j+1} has value 0; a time-limit cut bootstraps from V̄(s_{j+1})
+and stops.
+
+**Bias of the window.** K is clipped at K_max: the estimate equals the paper's
+except when K > K_max, an event of probability ρ^(K_max+1) (< 10⁻⁴ for the
+presets, validated by :func:`acerjax.acer.config.validate_hparams`); then the
+terms k > K_max — each weighted by α^k ≤ α^(K_max+1) — are dropped.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax.typing import ArrayLike
+
+
+def sample_truncation(key: jax.Array, rho: ArrayLike, k_max: int) -> jax.Array:
+    """Draw K ~ Geom(ρ), P(K = m) = (1 − ρ) ρ^m, clipped at ``k_max``.
+
+    Math:
+      K = ⌊ln U / ln ρ⌋ with U ~ Uniform(0, 1]: P(K ≥ m) = P(U ≤ ρ^m) = ρ^m.
+
+    Args:
+      key: a PRNG key.
+      rho: ρ ∈ [0, 1) (a leaf: may be traced).
+      k_max: static clip.
+
+    Returns:
+      int32 scalar in ``[0, k_max]``.
+
+    Example:
+      >>> int(sample_truncation(jax.random.key(0), 0.0, 5))
+      0
+
+    References:
+      Wawrzyński & Tanwani (2013), eq. (8), footnote 1.
+    """
+    # 1 − U with U ∈ [0, 1) lies in (0, 1]: ln never sees 0. For ρ = 0,
+    # ln ρ = −inf and ln U / −inf = 0 (or −0): K = 0, as P(K = 0) = 1.
+    u = 1.0 - jax.random.uniform(key, (), jnp.float32)
+    k = jnp.floor(jnp.log(u) / jnp.log(jnp.asarray(rho, jnp.float32)))
+    return jnp.minimum(k, k_max).astype(jnp.int32)
+
+
+def coefficient_from_log_ratios(
+    rewards: ArrayLike,
+    values: ArrayLike,
+    next_values: ArrayLike,
+    log_ratios: ArrayLike,
+    terminated: ArrayLike,
+    ended: ArrayLike,
+    K: ArrayLike,
+    *,
+    gamma: ArrayLike,
+    alpha: ArrayLike,
+    b: ArrayLike,
+) -> jax.Array:
+    """:func:`randomized_truncated_coefficient` with ratios given as logarithms.
+
+    The learner calls this form: the truncated product min{Π ratios, b} is
+    computed as exp(min{Σ ln ratios, ln b}), which neither overflows nor turns
+    into inf · 0 = NaN when some density ratios are huge and others tiny.
+
+    Args:
+      rewards, values, next_values, terminated, ended, K, gamma, alpha, b: as
+        in :func:`randomized_truncated_coefficient`.
+      log_ratios: ``[W]``, ln π(a_{i+j}; s_{i+j}, θ) − ln π_{i+j}.
+
+    Returns:
+      z, a float32 scalar (stop-gradient).
+    """
+    rewards, values, next_values, log_ratios = (
+        jax.lax.stop_gradient(jnp.asarray(x, jnp.float32))
+        for x in (rewards, values, next_values, log_ratios)
+    )
+    terminated = jnp.asarray(terminated, bool)
+    ended = jnp.asarray(ended, bool)
+    (w,) = rewards.shape
+    k = jnp.arange(w)
+    # Tuple k is summed iff k ≤ K and no tuple before k ended the trajectory:
+    # exclusive cumulative "any ended".
+    ended_before = jnp.cumsum(ended.astype(jnp.int32)) - ended.astype(jnp.int32)
+    include = (k <= K) & (ended_before == 0)
+    d = rewards + gamma * jnp.where(terminated, 0.0, next_values) - values
+    # Σ ln ratios over the included prefix only: excluded (possibly stale)
+    # entries must not leak into the product through the cumulative sum.
+    log_prod = jnp.cumsum(jnp.where(include, log_ratios, 0.0))
+    weight = jnp.exp(jnp.minimum(log_prod, jnp.log(b)))
+    discount = jnp.asarray(alpha, jnp.float32) ** k
+    terms = jnp.where(include, discount * d * weight, 0.0)
+    return jax.lax.stop_gradient(jnp.sum(terms))
+
+
+def randomized_truncated_coefficient(
+    rewards: ArrayLike,
+    values: ArrayLike,
+    next_values: ArrayLike,
+    ratios: ArrayLike,
+    terminated: ArrayLike,
+    ended: ArrayLike,
+    K: ArrayLike,
+    *,
+    gamma: ArrayLike,
+    alpha: ArrayLike,
+    b: ArrayLike,
+) -> jax.Array:
+    """The scalar z of the randomised truncated estimators over one window.
+
+    Math:
+      z = Σ_{k=0}^{k_end} α^k (r_k + γ (1 − terminated_k) V̄'_k − V̄_k) ·
+      min{Π_{j≤k} ratio_j, b},  k_end = min(K, first k with ended_k, W − 1).
+
+    Args:
+      rewards: ``[W]``, r_{i+j} (index 0 = the sampled tuple i).
+      values: ``[W]``, V̄(s_{i+j}; ν).
+      next_values: ``[W]``, V̄(s_{i+j+1}; ν) of the true next state.
+      ratios: ``[W]``, π(a_{i+j}; s_{i+j}, θ) / π_{i+j}.
+      terminated: ``[W]`` bool, s_{i+j+1} is terminal (its value counts as 0).
+      ended: ``[W]`` bool, the trajectory cannot continue after j (terminal,
+        time-limit cut, newest tuple in the database).
+      K: int scalar, the drawn truncation.
+      gamma: γ.
+      alpha: α.
+      b: the bound b > 1 of the truncated importance weights.
+
+    Returns:
+      z, a float32 scalar, constant for the gradients (stop-gradient).
+
+    Example:
+      >>> z = randomized_truncated_coefficient(
+      ...     jnp.array([1.0, 1.0]), jnp.zeros(2), jnp.zeros(2), jnp.ones(2),
+      ...     jnp.array([False, False]), jnp.array([False, True]), 5,
+      ...     gamma=0.9, alpha=0.5, b=2.0)
+      >>> float(z)  # 1 + 0.5 * 1
+      1.5
+
+    References:
+      Wawrzyński & Tanwani (2013), eqs. (8) and (9); Wawrzyński (2009).
+    """
+    log_ratios = jnp.log(jnp.asarray(ratios, jnp.float32))
+    return coefficient_from_log_ratios(
+        rewards,
+        values,
+        next_values,
+        log_ratios,
+        terminated,
+        ended,
+        K,
+        gamma=gamma,
+        alpha=alpha,
+        b=b,
+    )

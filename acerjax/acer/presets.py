@@ -1,0 +1,109 @@
+"""The paper's settings for the octopus arm and the half-cheetah (spec §4)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from acerjax.acer.config import AcerConfig, AcerHParams, k_max_for_tail
+from acerjax.acer.intensity import LinearRamp
+from acerjax.envs.base import Environment
+
+
+def octopus_preset(env: Environment | None = None, **overrides: Any) -> AcerConfig:
+    """The octopus-arm setting of Section 6.1.3 (spec §4).
+
+    N_A = 50, N_C = 100, γ = α = 0.98, ρ = 0.8, b = 2, N = 10⁴, min_capacity =
+    1000, comp_steps = 100, α₀ = 0.2 / 0.3, softmax over μ/10 with penalty
+    Σ max{0, |μᵢ| − 20}². ``k_max = 41``: the least m with 0.8^(m+1) < 10⁻⁴.
+
+    Args:
+      env: the environment (default ``acerjax.envs.octopus.OctopusArm()``).
+      **overrides: static fields to change.
+
+    Returns:
+      The validated :class:`AcerConfig`.
+    """
+    if env is None:
+        from acerjax.envs.octopus import OctopusArm
+
+        env = OctopusArm()
+    hparams = AcerHParams(
+        gamma=0.98,
+        alpha=0.98,
+        rho=0.8,
+        b=2.0,
+        use_fixed_point=True,
+        actor_step_size=1e-3,
+        critic_step_size=1e-3,
+        fp_alpha0_actor=0.2,
+        fp_alpha0_critic=0.3,
+        temperature=10.0,
+        penalty_coef=1.0,
+        penalty_bound=20.0,
+    )
+    fields = dict(
+        env=env,
+        hparams=hparams,
+        actor_hidden=50,
+        critic_hidden=100,
+        buffer_size=10_000,
+        k_max=k_max_for_tail(0.8),
+        comp_steps=100,
+        intensity=LinearRamp(min_capacity=1000),
+        max_episodes=2000,
+        num_env_steps=150_000,
+    )
+    fields.update(overrides)
+    return AcerConfig(**fields)
+
+
+def half_cheetah_preset(env: Environment | None = None, **overrides: Any) -> AcerConfig:
+    """The half-cheetah setting of Section 6.2.3, adapted to actions in [−1, 1].
+
+    N_A = N_C = 160, γ = α = 0.99, ρ = 0.9, b = 2, N = 10⁵, min_capacity = 100,
+    comp_steps = 30, α₀ = 0.2 / 0.3. The paper's Gaussian actor acts on a
+    ±30 torque range with σ = 5 and penalty 10⁻³ Σ max{0, |μᵢ| − 30}². MJX's
+    half-cheetah takes actions in [−1, 1], so means and actions are divided by
+    30: σ = 5/30, bound = 1, and c = 10⁻³ · 30² = 0.9, which keeps the penalty
+    of a given policy unchanged (|μ| − 30 = 30 (|μ'| − 1)). ``k_max = 87``: the
+    least m with 0.9^(m+1) < 10⁻⁴.
+
+    Args:
+      env: the environment (default ``acerjax.envs.cheetah.HalfCheetah()``).
+      **overrides: static fields to change.
+
+    Returns:
+      The validated :class:`AcerConfig`.
+    """
+    if env is None:
+        from acerjax.envs import cheetah
+
+        env = cheetah.HalfCheetah()
+    hparams = AcerHParams(
+        gamma=0.99,
+        alpha=0.99,
+        rho=0.9,
+        b=2.0,
+        use_fixed_point=True,
+        actor_step_size=1e-5,
+        critic_step_size=1e-5,
+        fp_alpha0_actor=0.2,
+        fp_alpha0_critic=0.3,
+        sigma=5.0 / 30.0,
+        penalty_coef=1e-3 * 30.0**2,
+        penalty_bound=1.0,
+    )
+    fields = dict(
+        env=env,
+        hparams=hparams,
+        actor_hidden=160,
+        critic_hidden=160,
+        buffer_size=100_000,
+        k_max=k_max_for_tail(0.9),
+        comp_steps=30,
+        intensity=LinearRamp(min_capacity=100),
+        max_episodes=4000,
+        num_env_steps=1_000_000,
+    )
+    fields.update(overrides)
+    return AcerConfig(**fields)

@@ -1,0 +1,314 @@
+"""One ACER replay step: actor then critic, constant (Alg. 2) or fixed point (Alg. 4).
+
+A replay step draws one database index i and one K ~ Geom(ρ) and, with that
+same (i, K), forms
+
+    actor:  g  = −φ̂ᵢ(θ, ν)  + ∇l(sᵢ, θ),     g* = −φ̂ᵢ(θ*, ν) + ∇l(sᵢ, θ*)
+    critic: g  = −ψ̂ᵢ(θ', ν),                 g* = −ψ̂ᵢ(θ', ν*)
+
+where θ' is the actor after its update (actor first, Algorithm 4), θ* and ν*
+the anchors of the two fixed-point modules, φ̂ = ∇ ln π(aᵢ; sᵢ, ·) z and
+ψ̂ = ∇V̄(sᵢ; ·) z (eqs. 8, 9). A fixed-point learner hands (g, g*) to its
+``acerjax.optim.fixed_point`` module; a constant learner takes θ − β g and
+ignores g*. The rule is a numeric leaf per learner (``use_fixed_point``): both
+updates are computed and one is selected with ``jnp.where``, so fixed-point
+and constant learners share one vmapped program.
+
+Kernel budget (the GPU runs this launch-bound): one gather for the window;
+the actor at (θ, θ*) in one batched forward ``[2, W, A]``; the critic at
+(ν, ν*) on ``[2, 2W]`` states (s and s′ of the window) in one forward, shared
+by the actor's estimate (ν part) and the critic's two estimates; one actor
+forward at θ' for the critic's importance ratios. The gradients need only the
+sampled tuple (z is a constant), so each network's backward pass is a VJP of
+its one-state forward at the pair of points — ``[2, 1]`` rows instead of a
+backward through the whole window (half the arithmetic; two tiny forwards
+more).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from acerjax.acer.config import AcerHParams, FixedPointSettings
+from acerjax.acer.estimators import coefficient_from_log_ratios, sample_truncation
+from acerjax.acer.faults import tree_where
+from acerjax.acer.networks import AcerNetworks
+from acerjax.acer.policies import Policy
+from acerjax.acer.replay import ReplayBuffer, read_window, sample_offset
+from acerjax.optim import FixedPointState, fixed_point
+
+
+@struct.dataclass
+class AgentState:
+    """Parameters and step-size states of one learner.
+
+    Attributes:
+      actor_params: θ, the current actor (the one that acts).
+      critic_params: ν, the current critic.
+      actor_opt: the actor's fixed-point state (anchor θ*, step-size β_θ, …).
+      critic_opt: the critic's fixed-point state (anchor ν*, β_ν, …).
+    """
+
+    actor_params: Any
+    critic_params: Any
+    actor_opt: FixedPointState
+    critic_opt: FixedPointState
+
+
+@struct.dataclass
+class ReplayInfo:
+    """Diagnostics of one replay step (scalars per learner).
+
+    Attributes:
+      offset: the sampled logical index i.
+      truncation: the drawn K (clipped at K_max).
+      actor_coefficient: z at (θ, ν) of the actor's estimate.
+      critic_coefficient: z at (θ', ν) of the critic's estimate.
+      active: whether the step was applied.
+    """
+
+    offset: jax.Array
+    truncation: jax.Array
+    actor_coefficient: jax.Array
+    critic_coefficient: jax.Array
+    active: jax.Array
+
+
+def make_optimizers(
+    hparams: AcerHParams, settings: FixedPointSettings
+) -> tuple[
+    optax.GradientTransformationExtraArgs, optax.GradientTransformationExtraArgs
+]:
+    """The actor's and the critic's fixed-point modules (Algorithm 4, lines 2–3).
+
+    Args:
+      hparams: leaves α₀ (actor, critic), α₁, α₂, κ₀, β₀ (may be traced).
+      settings: static options (h̄ rule, k₀, n_min, …).
+
+    Returns:
+      ``(actor_tx, critic_tx)``.
+
+    References:
+      Wawrzyński & Tanwani (2013), Algorithm 4; spec §2–3.
+    """
+    common = dict(
+        alpha1=hparams.fp_alpha1,
+        alpha2=hparams.fp_alpha2,
+        initial_step_size=hparams.fp_initial_step_size,
+        k0=settings.k0,
+        kappa0=hparams.fp_kappa0,
+        n_min=settings.n_min,
+        scaling=settings.scaling,
+        hbar_floor=settings.hbar_floor,
+        increment=settings.increment,
+    )
+    return (
+        fixed_point(hparams.fp_alpha0_actor, **common),
+        fixed_point(hparams.fp_alpha0_critic, **common),
+    )
+
+
+def agent_init(
+    networks: AcerNetworks,
+    key: jax.Array,
+    hparams: AcerHParams,
+    settings: FixedPointSettings,
+) -> AgentState:
+    """Random θ₀, ν₀ and FP_INITIALIZE(θ₀), FP_INITIALIZE(ν₀).
+
+    Constant learners carry the fixed-point states too (so all learners share
+    one state structure) but never change them.
+    """
+    actor_params, critic_params = networks.init(key)
+    actor_tx, critic_tx = make_optimizers(hparams, settings)
+    return AgentState(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        actor_opt=actor_tx.init(actor_params),
+        critic_opt=critic_tx.init(critic_params),
+    )
+
+
+def current_step_sizes(agent: AgentState, hparams: AcerHParams):
+    """``(β_θ, β_ν)`` in use: the fixed-point estimates or the constants."""
+    use_fp = hparams.use_fixed_point
+    return (
+        jnp.where(use_fp, agent.actor_opt.step_size, hparams.actor_step_size),
+        jnp.where(use_fp, agent.critic_opt.step_size, hparams.critic_step_size),
+    )
+
+
+def _pair(a: Any, b: Any) -> Any:
+    """Stack two pytrees of one structure along a new leading axis ``[2]``."""
+    return jax.tree.map(lambda x, y: jnp.stack([x, y]), a, b)
+
+
+def _unpair(tree: Any) -> tuple[Any, Any]:
+    return jax.tree.map(lambda x: x[0], tree), jax.tree.map(lambda x: x[1], tree)
+
+
+def _apply_rule(tx, params, opt_state, grads, grads_at_anchor, step_size, use_fp):
+    """Fixed point (optax module) or plain SGD θ − βg, selected by ``use_fp``."""
+    updates, fp_state = tx.update(
+        grads, opt_state, params, grads_at_anchor=grads_at_anchor
+    )
+    fp_params = optax.apply_updates(params, updates)
+    sgd_params = jax.tree.map(
+        lambda p, g: p - (step_size * g).astype(p.dtype), params, grads
+    )
+    return (
+        tree_where(use_fp, fp_params, sgd_params),
+        tree_where(use_fp, fp_state, opt_state),
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplayStepSpec:
+    """Static ingredients of a replay step.
+
+    Attributes:
+      networks: actor and critic.
+      policy: the actor's distribution.
+      k_max: K is clipped here; the window holds ``k_max + 1`` tuples.
+      fixed_point: static fixed-point options.
+    """
+
+    networks: AcerNetworks
+    policy: Policy
+    k_max: int
+    fixed_point: FixedPointSettings
+
+
+def make_replay_step(
+    spec: ReplayStepSpec,
+) -> Callable[
+    [AgentState, ReplayBuffer, jax.Array, jax.Array, AcerHParams],
+    tuple[AgentState, ReplayInfo],
+]:
+    """Build ``replay_step(agent, buffer, key, active, hparams) -> (agent, info)``.
+
+    Math (one step, same i and K for all four estimates):
+      θ ← FP_LOOP(g*, g) or θ − β_θ g,  g = −∇ ln π(aᵢ; sᵢ, θ) z(θ, ν) + ∇l(sᵢ, θ)
+      ν ← FP_LOOP(g*, g) or ν − β_ν g,  g = −∇V̄(sᵢ; ν) z(θ', ν)
+      with z the randomised truncated coefficient (eqs. 8, 9).
+
+    Args:
+      spec: static networks, policy, K_max, fixed-point options.
+
+    Returns:
+      ``replay_step``; for one learner (unbatched): ``agent`` an
+      :class:`AgentState`, ``buffer`` its database, ``key`` a PRNG key,
+      ``active`` a bool scalar (False ⇒ the agent is returned bit-identical),
+      ``hparams`` scalar leaves. ``vmap`` it for a batch of learners.
+
+    Example (as ``tests/acer/test_acer_replay_step.py`` runs it)::
+
+      step = jax.jit(make_replay_step(spec))
+      agent, info = step(agent, buffer, key, jnp.bool_(True), hparams)
+
+    References:
+      Wawrzyński & Tanwani (2013), Algorithm 2 lines 4–10, Algorithm 4 lines
+      6–12, eqs. (8), (9).
+    """
+    nets, policy = spec.networks, spec.policy
+    window_length = spec.k_max + 1
+
+    def replay_step(agent, buffer, key, active, hparams):
+        key_index, key_truncation = jax.random.split(key)
+        offset = sample_offset(buffer, key_index)
+        truncation = sample_truncation(key_truncation, hparams.rho, spec.k_max)
+        window = read_window(buffer, offset, window_length)
+        tr = window.transition
+        pp = hparams.policy_params()
+        w = window_length
+        actor_tx, critic_tx = make_optimizers(hparams, spec.fixed_point)
+
+        def coefficient(values, next_values, log_ratios):
+            return coefficient_from_log_ratios(
+                tr.reward,
+                values,
+                next_values,
+                log_ratios,
+                tr.terminated,
+                window.ended,
+                truncation,
+                gamma=hparams.gamma,
+                alpha=hparams.alpha,
+                b=hparams.b,
+            )
+
+        # --- critic at (ν, ν*) on [s; s′] of the window: one batched forward
+        # [2, 2W], shared by the actor's estimate (ν part) and the critic's.
+        states = jnp.concatenate([tr.obs, tr.next_obs], axis=0)  # [2W, O]
+        critic_pair = _pair(agent.critic_params, agent.critic_opt.anchor)
+        values = jax.vmap(nets.critic_apply, in_axes=(0, None))(critic_pair, states)
+
+        # --- actor at (θ, θ*) on the window: one batched forward [2, W, A].
+        actor_pair = _pair(agent.actor_params, agent.actor_opt.anchor)
+        mu = jax.vmap(nets.actor_apply, in_axes=(0, None))(actor_pair, tr.obs)
+        log_probs = jax.vmap(lambda m: policy.log_prob(m, tr.action, pp))(mu)  # [2, W]
+        z_actor = jax.vmap(coefficient, in_axes=(None, None, 0))(
+            values[0, :w], values[0, w:], log_probs - tr.log_prob
+        )  # [2]: at θ and at θ*, both with the current critic ν
+
+        # Gradients only at the sampled tuple sᵢ (z is a constant): a VJP of
+        # the one-state forward, so the backward pass is over 1 state, not W.
+        def actor_at_sample(p):
+            mu_i = nets.actor_apply(p, tr.obs[0])
+            return policy.log_prob(mu_i, tr.action[0], pp), policy.penalty(mu_i, pp)
+
+        _, actor_vjp = jax.vjp(jax.vmap(actor_at_sample), actor_pair)
+        # g = ∇[−z ln π(aᵢ; sᵢ, ·) + l(sᵢ, ·)] at θ and θ*.
+        (actor_grads,) = actor_vjp((-z_actor, jnp.ones((2,), jnp.float32)))
+        g, g_anchor = _unpair(actor_grads)
+        actor_params, actor_opt = _apply_rule(
+            actor_tx,
+            agent.actor_params,
+            agent.actor_opt,
+            g,
+            g_anchor,
+            hparams.actor_step_size,
+            hparams.use_fixed_point,
+        )
+
+        # --- critic with the updated actor θ' (importance ratios under θ').
+        mu_new = nets.actor_apply(actor_params, tr.obs)
+        log_ratios_new = policy.log_prob(mu_new, tr.action, pp) - tr.log_prob
+        z_critic = jax.vmap(coefficient, in_axes=(0, 0, None))(
+            values[:, :w], values[:, w:], log_ratios_new
+        )  # [2]: at ν and at ν*
+        # g = ∇[−z V̄(sᵢ; ·)] at ν and ν*.
+        _, critic_vjp = jax.vjp(
+            jax.vmap(lambda q: nets.critic_apply(q, tr.obs[0])), critic_pair
+        )
+        (critic_grads,) = critic_vjp(-z_critic)
+        g, g_anchor = _unpair(critic_grads)
+        critic_params, critic_opt = _apply_rule(
+            critic_tx,
+            agent.critic_params,
+            agent.critic_opt,
+            g,
+            g_anchor,
+            hparams.critic_step_size,
+            hparams.use_fixed_point,
+        )
+
+        new_agent = AgentState(actor_params, critic_params, actor_opt, critic_opt)
+        active = jnp.asarray(active, bool)
+        info = ReplayInfo(
+            offset=offset,
+            truncation=truncation,
+            actor_coefficient=z_actor[0],
+            critic_coefficient=z_critic[0],
+            active=active,
+        )
+        return tree_where(active, new_agent, agent), info
+
+    return replay_step

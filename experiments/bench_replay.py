@@ -1,0 +1,233 @@
+"""Benchmark: one ACER replay step next to the bare two-gradient MLP update.
+
+Both are timed in the same run, on the current backend, as a ``lax.scan`` of
+``--steps`` sequential steps inside one jit (so per-step launch latency is
+paid as in the learner), vmapped over 1, 10 and 100 learners:
+
+* ``replay``: :func:`acerjax.acer.make_replay_step` — one database index and
+  K, the K_max window gather, actor at (θ, θ*) and critic at (ν, ν*) forward
+  and backward, the actor at θ' for the critic's ratios, both fixed-point
+  modules and the constant rule (selected by ``jnp.where``).
+* ``floor``: one ``value_and_grad`` of the actor (−ln π(a|s)) and one of the
+  critic (½(V(s) − r)²) on one sample of the same sizes, plus an SGD apply.
+
+Printed: µs per step, replay/floor, and N-learner/1-learner time ratios.
+Targets on a GPU: replay ≤ 2× floor; 100 learners ≤ 1.5× one learner.
+
+Usage::
+
+    python experiments/bench_replay.py                    # octopus sizes
+    python experiments/bench_replay.py --preset cheetah --steps 500 --json out.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import json
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+
+from acerjax.acer import (
+    AcerHParams,
+    FixedPointSettings,
+    ReplayStepSpec,
+    Transition,
+    TransitionLayout,
+    agent_init,
+    buffer_add,
+    buffer_init,
+    canonicalize_hparams,
+    k_max_for_tail,
+    make_acer_networks,
+    make_policy,
+    make_replay_step,
+)
+from acerjax.envs.base import BoxActions, DiscreteActions
+
+
+@dataclasses.dataclass(frozen=True)
+class Sizes:
+    """Network and database sizes of a preset (paper, spec §4)."""
+
+    observation_size: int
+    action_space: DiscreteActions | BoxActions
+    actor_hidden: int
+    critic_hidden: int
+    buffer_size: int
+    rho: float
+
+
+PRESETS = {
+    "octopus": Sizes(12, DiscreteActions(6), 50, 100, 10_000, 0.8),
+    "cheetah": Sizes(17, BoxActions(6, -1.0, 1.0), 160, 160, 100_000, 0.9),
+}
+
+
+def _filled_buffer(sizes: Sizes, policy, key: jax.Array, count: int):
+    """A database holding ``count`` random tuples (episodes of ≈ 100 steps)."""
+    discrete = isinstance(sizes.action_space, DiscreteActions)
+    layout = TransitionLayout(sizes.observation_size, policy.action_shape(), discrete)
+    buf = buffer_init(sizes.buffer_size, layout)
+    k_obs, k_act, k_rew, k_end = jax.random.split(key, 4)
+    obs = jax.random.normal(k_obs, (count + 1, sizes.observation_size))
+    if discrete:
+        actions = jax.random.randint(k_act, (count,), 0, sizes.action_space.n)
+    else:
+        actions = jax.random.normal(k_act, (count, sizes.action_space.dim))
+    transitions = Transition(
+        obs=obs[:-1],
+        action=actions,
+        log_prob=jnp.full((count,), -1.5),
+        reward=jax.random.normal(k_rew, (count,)),
+        next_obs=obs[1:],
+        terminated=jax.random.bernoulli(k_end, 0.01, (count,)),
+        truncated=jnp.zeros((count,), bool),
+    )
+
+    def add(buf, t):
+        return buffer_add(buf, t), None
+
+    buf, _ = jax.lax.scan(add, buf, transitions)
+    return buf
+
+
+def make_benchmarks(sizes: Sizes, num_steps: int):
+    """``(replay_fn, floor_fn, make_inputs)``: jitted scans of ``num_steps`` steps."""
+    policy = make_policy(sizes.action_space)
+    nets = make_acer_networks(
+        sizes.observation_size,
+        policy.output_size,
+        actor_hidden=sizes.actor_hidden,
+        critic_hidden=sizes.critic_hidden,
+    )
+    k_max = k_max_for_tail(sizes.rho)
+    settings = FixedPointSettings()
+    replay_step = make_replay_step(
+        ReplayStepSpec(networks=nets, policy=policy, k_max=k_max, fixed_point=settings)
+    )
+    hp = canonicalize_hparams(AcerHParams(rho=sizes.rho, use_fixed_point=True))
+
+    def replay_scan(agent, buffer, key):
+        def replay_body(agent, j):
+            agent, _ = replay_step(
+                agent, buffer, jax.random.fold_in(key, j), jnp.bool_(True), hp
+            )
+            return agent, None
+
+        agent, _ = jax.lax.scan(replay_body, agent, jnp.arange(num_steps))
+        return agent
+
+    def floor_scan(agent, buffer, key):
+        del key
+        layout = buffer.layout
+        pp = hp.policy_params()
+
+        def floor_body(params, j):
+            actor, critic = params
+            t = layout.unpack(jax.lax.dynamic_index_in_dim(buffer.data, j, 0, False))
+
+            def actor_loss(p):
+                return -policy.log_prob(nets.actor_apply(p, t.obs), t.action, pp)
+
+            def critic_loss(q):
+                return 0.5 * (nets.critic_apply(q, t.obs) - t.reward) ** 2
+
+            _, g_actor = jax.value_and_grad(actor_loss)(actor)
+            _, g_critic = jax.value_and_grad(critic_loss)(critic)
+            sgd = lambda p, g: p - 1e-3 * g  # noqa: E731
+            actor = jax.tree.map(sgd, actor, g_actor)
+            critic = jax.tree.map(sgd, critic, g_critic)
+            return (actor, critic), None
+
+        params = (agent.actor_params, agent.critic_params)
+        params, _ = jax.lax.scan(floor_body, params, jnp.arange(num_steps))
+        return params
+
+    def make_inputs(num_learners: int, seed: int = 0):
+        keys = jax.random.split(jax.random.key(seed), 3 * num_learners)
+        keys = keys.reshape(num_learners, 3)
+        count = min(sizes.buffer_size, 5000)
+        agents = jax.vmap(lambda k: agent_init(nets, k, hp, settings))(keys[:, 0])
+        buffers = jax.jit(jax.vmap(lambda k: _filled_buffer(sizes, policy, k, count)))(
+            keys[:, 1]
+        )
+        return agents, buffers, keys[:, 2]
+
+    replay_fn = jax.jit(jax.vmap(replay_scan))
+    floor_fn = jax.jit(jax.vmap(floor_scan))
+    return replay_fn, floor_fn, make_inputs
+
+
+def time_call(fn, args, repeats: int) -> float:
+    """Best wall time of ``fn(*args)`` over ``repeats`` calls (after a warm-up)."""
+    jax.block_until_ready(fn(*args))  # compile + warm-up
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="octopus")
+    parser.add_argument("--learners", default="1,10,100")
+    parser.add_argument("--steps", type=int, default=200, help="scan length")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--json", default=None, help="write the results here")
+    args = parser.parse_args()
+
+    sizes = PRESETS[args.preset]
+    learners = [int(n) for n in args.learners.split(",")]
+    replay_fn, floor_fn, make_inputs = make_benchmarks(sizes, args.steps)
+    device = jax.devices()[0]
+    print(
+        f"# bench_replay  preset={args.preset}  backend={jax.default_backend()}  "
+        f"device={device.device_kind}  steps={args.steps}  repeats={args.repeats}  "
+        f"K_max={k_max_for_tail(sizes.rho)}  jax={jax.__version__}"
+    )
+    rows = []
+    for n in learners:
+        inputs = make_inputs(n)
+        t_replay = time_call(replay_fn, inputs, args.repeats) / args.steps
+        t_floor = time_call(floor_fn, inputs, args.repeats) / args.steps
+        rows.append(dict(learners=n, replay_s=t_replay, floor_s=t_floor))
+
+    base = rows[0]
+    header = (
+        f"{'learners':>8}  {'replay µs':>10}  {'floor µs':>9}  "
+        f"{'replay/floor':>12}  {'replay N/1':>10}  {'floor N/1':>9}"
+    )
+    print(header)
+    for r in rows:
+        r["replay_over_floor"] = r["replay_s"] / r["floor_s"]
+        r["replay_scaling"] = r["replay_s"] / base["replay_s"]
+        r["floor_scaling"] = r["floor_s"] / base["floor_s"]
+        print(
+            f"{r['learners']:>8}  {1e6 * r['replay_s']:>10.1f}  "
+            f"{1e6 * r['floor_s']:>9.1f}  {r['replay_over_floor']:>12.2f}  "
+            f"{r['replay_scaling']:>10.2f}  {r['floor_scaling']:>9.2f}"
+        )
+    if args.json:
+        meta = dict(
+            preset=args.preset,
+            backend=jax.default_backend(),
+            device=device.device_kind,
+            steps=args.steps,
+            repeats=args.repeats,
+            jax=jax.__version__,
+            host=platform.node(),
+            date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        )
+        with open(args.json, "w") as f:
+            json.dump(dict(meta=meta, rows=rows), f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,77 @@
+"""Toy ACER learners shared by the tests (compiled once per session via conftest)."""
+
+import dataclasses
+from typing import Any
+
+import jax
+from toy_envs import PointMass
+
+from acerjax.acer import (
+    AcerConfig,
+    AcerHParams,
+    LinearRamp,
+    hparam_grid,
+    k_max_for_tail,
+    make_learner,
+)
+
+CHUNK = 250  # environment steps per jitted call
+
+
+@dataclasses.dataclass
+class ToySetup:
+    config: AcerConfig
+    learner: Any
+    hparams: AcerHParams  # [B] settings
+    names: list
+    keys: jax.Array  # [B] typed keys
+    run: Any  # jit(vmap(run, num_steps=CHUNK))
+    batched_init: Any  # jit(vmap(init))
+
+    def init(self, env_params=None):
+        return self.batched_init(self.keys, self.hparams, env_params)
+
+
+def toy_config(discrete: bool, **overrides) -> AcerConfig:
+    hparams = AcerHParams(
+        gamma=0.95,
+        alpha=0.95,
+        rho=0.5,
+        b=2.0,
+        temperature=1.0,  # the paper's τ = 10 suits outputs up to ±20
+        sigma=0.5,
+        penalty_coef=1.0,
+        penalty_bound=20.0 if discrete else 1.0,
+    )
+    fields = dict(
+        env=PointMass(discrete=discrete),
+        hparams=hparams,
+        actor_hidden=16,
+        critic_hidden=16,
+        buffer_size=1000,
+        k_max=k_max_for_tail(0.5),
+        comp_steps=5,
+        intensity=LinearRamp(min_capacity=100),
+        max_episodes=300,
+        num_env_steps=CHUNK,
+    )
+    fields.update(overrides)
+    return AcerConfig(**fields)
+
+
+def make_setup(discrete: bool) -> ToySetup:
+    config = toy_config(discrete)
+    learner = make_learner(config)
+    # Two fixed-point learners and two constant ones (β = 0.05), two seeds each.
+    hparams, names = hparam_grid(config.hparams, [0.05], num_seeds=2)
+    learner.validate(hparams)
+    keys = jax.random.split(jax.random.key(2013), len(names))
+    return ToySetup(
+        config,
+        learner,
+        hparams,
+        names,
+        keys,
+        run=learner.jit_batched_run(CHUNK),
+        batched_init=learner.jit_batched_init(),
+    )
