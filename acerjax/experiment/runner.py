@@ -67,6 +67,7 @@ def run_chunks(
     on_chunk: Callable[[int, Carry, Metrics], None] | None = None,
     on_rewind: Callable[[int], None] | None = None,
     progress: ChunkProgress | None = None,
+    stop_when: Callable[[Metrics], bool] | None = None,
 ) -> RunResult[Carry]:
     """Runs ``total_chunks`` chunks, resuming from the newest checkpoint.
 
@@ -88,6 +89,10 @@ def run_chunks(
         was logged for chunks >= ``n`` (0 on a fresh start), e.g.
         :meth:`CsvLogger.rewind`.
       progress: a progress bar to drive, or ``None``.
+      stop_when: ``stop_when(metrics)`` after each committed chunk (and on
+        resume); ``True`` ends the run early, e.g. once every learner has
+        finished its episodes. It must depend on the metrics alone, so a
+        resumed run stops where an uninterrupted one would.
 
     Returns:
       A :class:`RunResult`: the final carry and metrics, where this process
@@ -145,6 +150,8 @@ def run_chunks(
             on_rewind(last)
         if on_chunk is not None:
             on_chunk(last, carry, metrics)
+        if stop_when is not None and stop_when(metrics):
+            return RunResult(carry, metrics, last, 0)
 
     chunks_run = 0
     if progress is not None:
@@ -159,6 +166,8 @@ def run_chunks(
                 on_chunk(chunk, carry, metrics)
             if progress is not None:
                 progress.update(metrics)
+            if stop_when is not None and stop_when(metrics):
+                break
     finally:
         if progress is not None:
             progress.close()

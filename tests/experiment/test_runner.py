@@ -136,3 +136,28 @@ def test_bad_arguments_name_the_field(tmp_path, field, value):
     kwargs = {"total_chunks": 2, "keep": 2, field: value}
     with pytest.raises(ValueError, match=field):
         run_chunks(chunk_fn, init_fn, ckpt_dir=tmp_path, config=CONFIG, **kwargs)
+
+
+def test_stop_when_ends_early_and_a_resumed_run_stops_at_the_same_chunk(tmp_path):
+    def stop(metrics):
+        return float(metrics["train/t"]) >= 3
+
+    first = run_chunks(
+        chunk_fn,
+        init_fn,
+        total_chunks=10,
+        ckpt_dir=tmp_path,
+        config=CONFIG,
+        stop_when=stop,
+    )
+    assert first.chunks_run == 3 and float(first.carry["t"]) == 3
+    again = run_chunks(
+        chunk_fn,
+        init_fn,
+        total_chunks=10,
+        ckpt_dir=tmp_path,
+        config=CONFIG,
+        stop_when=stop,
+    )
+    assert again.resumed_from == 2 and again.chunks_run == 0
+    assert _bits(again.carry) == _bits(first.carry)

@@ -1,0 +1,282 @@
+"""A paper sweep as one vmapped, chunked, resumable program.
+
+Fixed point and every constant step-size, ``seeds`` runs each, are one batch
+of learners (``acerjax.acer.hparam_grid``) advanced together by one jitted
+``vmap``ped chunk of environment steps. After each chunk the whole carry is
+checkpointed (:func:`~acerjax.experiment.runner.run_chunks`) and the episodes
+the chunk finished are appended to ``curves.csv``; rerunning the same command
+resumes. The run ends when every learner has finished ``episodes`` episodes
+(octopus) or after ``env_steps`` steps (half-cheetah).
+
+Seed ``k`` of every setting starts from the same key, so settings differ only
+in their step-size rule (common random numbers), and different seeds differ.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import pathlib
+import time
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from acerjax.acer import AcerConfig, hparam_grid, make_learner
+from acerjax.analysis import CURVE_COLUMNS, learning_curves, plot_sweep
+from acerjax.analysis.curves import read_curves_csv
+from acerjax.experiment.csvlog import CsvLogger
+from acerjax.experiment.progress import ChunkProgress
+from acerjax.experiment.runner import run_chunks
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    """What to run.
+
+    Attributes:
+      name: file prefix of the results (``"octopus"`` → ``octopus_curves.csv``).
+      config: the learner's static config (its ``hparams`` are the base).
+      constants: constant step-sizes (actor = critic) compared with the fixed
+        point.
+      include_fixed_point: add the fixed-point setting.
+      seeds: runs per setting.
+      episodes: stop once every learner finished this many episodes (and log
+        only those); ``None`` runs ``env_steps`` steps.
+      env_steps: the most environment steps per learner.
+      chunk_steps: environment steps per jitted chunk (one checkpoint each).
+      seed: the base PRNG seed.
+    """
+
+    name: str
+    config: AcerConfig
+    constants: tuple[float, ...]
+    include_fixed_point: bool = True
+    seeds: int = 10
+    episodes: int | None = 240
+    env_steps: int = 120_000
+    chunk_steps: int = 2_000
+    seed: int = 0
+
+    def __post_init__(self):
+        for field in ("seeds", "env_steps", "chunk_steps"):
+            value = getattr(self, field)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{field} must be an int >= 1, got {value!r}")
+        if self.episodes is not None and not (
+            isinstance(self.episodes, int) and self.episodes >= 1
+        ):
+            raise ValueError(f"episodes must be None or an int >= 1: {self.episodes}")
+        if self.episodes is not None and self.episodes > self.config.max_episodes:
+            raise ValueError(
+                f"episodes={self.episodes} exceeds config.max_episodes="
+                f"{self.config.max_episodes}"
+            )
+        if any(not (c > 0) for c in self.constants):
+            raise ValueError(f"constants must be positive: {self.constants}")
+        if not self.constants and not self.include_fixed_point:
+            raise ValueError("constants is empty and include_fixed_point is False")
+
+    @property
+    def total_chunks(self) -> int:
+        return math.ceil(self.env_steps / self.chunk_steps)
+
+    def fingerprint(self) -> dict:
+        """What a checkpoint must have been written under to be resumed."""
+        c = self.config
+        return {
+            "name": self.name,
+            "env": type(c.env).__name__,
+            "config": {
+                f.name: repr(getattr(c, f.name))
+                for f in dataclasses.fields(c)
+                if f.name not in ("env", "num_env_steps")
+            },
+            "constants": list(self.constants),
+            "include_fixed_point": self.include_fixed_point,
+            "seeds": self.seeds,
+            "episodes": self.episodes,
+            "chunk_steps": self.chunk_steps,
+            "seed": self.seed,
+        }
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepResult:
+    """Paths and timings of a finished sweep."""
+
+    csv_path: pathlib.Path
+    figures: list[pathlib.Path]
+    names: list[str]
+    metrics: dict
+    wall_seconds: float
+    chunks_run: int
+    resumed_from: int | None
+
+
+def _episode_rows(names, seed_of, metrics, chunk_start_count, episodes):
+    """CSV rows of the episodes finished in one chunk, all learners."""
+    count = np.asarray(metrics["episode/count"])
+    tables = {
+        k: np.asarray(metrics[f"episode/{k}"])
+        for k in ("return", "length", "success", "actor_step_size", "critic_step_size")
+    }
+    capacity = tables["return"].shape[1]
+    rows = []
+    for i, name in enumerate(names):
+        stop = min(int(count[i]), capacity, episodes or capacity)
+        for e in range(int(chunk_start_count[i]), stop):
+            rows.append(
+                {
+                    "setting": name,
+                    "seed": seed_of[i],
+                    "episode": e,
+                    "return": float(tables["return"][i, e]),
+                    "length": int(tables["length"][i, e]),
+                    "success": bool(tables["success"][i, e]),
+                    "actor_step_size": float(tables["actor_step_size"][i, e]),
+                    "critic_step_size": float(tables["critic_step_size"][i, e]),
+                }
+            )
+    return rows
+
+
+def run_sweep(
+    spec: SweepSpec,
+    out_dir: str | pathlib.Path,
+    *,
+    ckpt_dir: str | pathlib.Path | None = None,
+    resume: bool = True,
+    progress: bool | None = None,
+    smooth: int = 10,
+) -> SweepResult:
+    """Runs (or resumes) a sweep and writes its CSV, figures and a summary.
+
+    Args:
+      spec: the sweep.
+      out_dir: results folder: ``{name}_curves.csv``, ``figures/``,
+        ``{name}_summary.json``.
+      ckpt_dir: checkpoint folder (default ``out_dir/checkpoints/{name}``).
+      resume: ``False`` refuses to start when checkpoints exist.
+      progress: progress bar (``None``: only on a terminal).
+      smooth: moving-average window (episodes) of the figures.
+
+    Returns:
+      A :class:`SweepResult`.
+    """
+    out = pathlib.Path(out_dir)
+    ckpt = pathlib.Path(ckpt_dir) if ckpt_dir else out / "checkpoints" / spec.name
+    if not resume and ckpt.exists() and any(ckpt.iterdir()):
+        raise FileExistsError(f"{ckpt} holds checkpoints; pass resume=True")
+    learner = make_learner(spec.config)
+    hparams, names = hparam_grid(
+        spec.config.hparams,
+        list(spec.constants),
+        include_fixed_point=spec.include_fixed_point,
+        num_seeds=spec.seeds,
+    )
+    learner.validate(hparams)
+    num = len(names)
+    seed_of = [i % spec.seeds for i in range(num)]
+    seed_keys = jax.random.split(jax.random.key(spec.seed), spec.seeds)
+    keys = seed_keys[jnp.asarray(seed_of)]
+    init = learner.jit_batched_init()
+    run = learner.jit_batched_run(spec.chunk_steps, donate=True)
+
+    def chunk_fn(state):
+        # Read before the call: ``run`` donates (and so deletes) its input.
+        start = jnp.copy(state.table.count)
+        state, metrics = run(state, hparams)
+        return state, dict(metrics, **{"episode/count_at_start": start})
+
+    def init_fn():
+        return init(keys, hparams)
+
+    log = CsvLogger(out / f"{spec.name}_curves.csv", CURVE_COLUMNS)
+
+    def on_chunk(chunk, carry, metrics):
+        log.append(
+            chunk,
+            _episode_rows(
+                names,
+                seed_of,
+                metrics,
+                metrics["episode/count_at_start"],
+                spec.episodes,
+            ),
+        )
+
+    def stats(metrics):
+        count = np.asarray(metrics["episode/count"])
+        ret = np.asarray(metrics["episode/return"])
+        last = ret[np.arange(num), np.clip(count - 1, 0, ret.shape[1] - 1)]
+        return {
+            "episodes": int(count.min()),
+            "return": float(np.mean(last[count > 0])) if (count > 0).any() else 0.0,
+        }
+
+    def done(metrics):
+        if spec.episodes is None:
+            return False
+        finished = np.asarray(metrics["episode/count"]) >= spec.episodes
+        frozen = np.asarray(metrics["fault/flag"])
+        return bool(np.all(finished | frozen))
+
+    bar = ChunkProgress(
+        env_steps_per_chunk=spec.chunk_steps * num,
+        stats_fn=stats,
+        enabled=progress,
+        desc=spec.name,
+    )
+    start = time.perf_counter()
+    result = run_chunks(
+        chunk_fn,
+        init_fn,
+        total_chunks=spec.total_chunks,
+        ckpt_dir=ckpt,
+        config=spec.fingerprint(),
+        on_chunk=on_chunk,
+        on_rewind=log.rewind,
+        progress=bar,
+        stop_when=done,
+    )
+    wall = time.perf_counter() - start
+    curves = learning_curves(read_curves_csv(log.path), smooth=smooth)
+    figures = plot_sweep(
+        curves,
+        out / "figures",
+        prefix=spec.name,
+        with_success=spec.episodes is not None,
+    )
+    metrics = jax.tree.map(np.asarray, result.metrics)
+    summary = {
+        "settings": sorted(set(names), key=names.index),
+        "learners": num,
+        "env_steps_per_learner": int(np.max(metrics["train/env_steps"])),
+        "episodes_min": int(np.min(metrics["episode/count"])),
+        "faulted_learners": [
+            n for n, f in zip(names, metrics["fault/flag"], strict=True) if f
+        ],
+        "wall_seconds_this_process": wall,
+        "chunks_run_this_process": result.chunks_run,
+        "resumed_from_chunk": result.resumed_from,
+        "device": str(jax.devices()[0]),
+    }
+    (out / f"{spec.name}_summary.json").write_text(json.dumps(summary, indent=1))
+    return SweepResult(
+        csv_path=log.path,
+        figures=figures,
+        names=names,
+        metrics=metrics,
+        wall_seconds=wall,
+        chunks_run=result.chunks_run,
+        resumed_from=result.resumed_from,
+    )
+
+
+def parse_constants(values: Sequence[str]) -> tuple[float, ...]:
+    """``["1e-2", "1e-3"]`` → ``(0.01, 0.001)`` (command-line helper)."""
+    return tuple(float(v) for v in values)

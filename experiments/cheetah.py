@@ -1,0 +1,108 @@
+"""MJX half-cheetah: fixed-point step-sizes vs constant step-sizes (Figs. 11–13).
+
+All learners (settings × seeds) are one vmapped program over a batched MJX
+half-cheetah (1000-step episodes, truncated); the run is split into
+checkpointed chunks and resumes when rerun with the same flags.
+
+    python experiments/cheetah.py                      # small default (CPU)
+    python experiments/cheetah.py --size paper --out docs/results  # 10⁶ steps
+
+The solver default (iterations=4, ls_iterations=8) follows
+docs/bench_cheetah_solver.md: it reproduces the default solver's physics to
+3e-11 per step at a fraction of its cost, while iterations=1/ls=4 changes the
+physics and can blow up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+
+from acerjax.acer import LinearRamp, half_cheetah_preset
+from acerjax.envs.cheetah import HalfCheetah
+from acerjax.experiment.sweep import SweepSpec, parse_constants, run_sweep
+
+SIZES = {
+    "small": dict(
+        seeds=2,
+        env_steps=3000,
+        constants=("1e-5",),
+        comp_steps=5,
+        buffer_size=10_000,
+        chunk_steps=1000,
+    ),
+    "paper": dict(
+        seeds=10,
+        env_steps=1_000_000,
+        constants=("1e-3", "1e-4", "1e-5", "1e-6"),
+        comp_steps=30,
+        buffer_size=100_000,
+        chunk_steps=20_000,
+    ),
+}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--size", choices=sorted(SIZES), default="small")
+    p.add_argument("--seeds", type=int)
+    p.add_argument("--env-steps", type=int, help="environment steps per learner")
+    p.add_argument("--constants", nargs="*", help="constant step-sizes, e.g. 1e-5")
+    p.add_argument("--no-fixed-point", action="store_true")
+    p.add_argument("--comp-steps", type=int, help="replay steps per env step")
+    p.add_argument("--buffer-size", type=int)
+    p.add_argument("--chunk-steps", type=int, help="env steps per checkpoint")
+    p.add_argument("--solver-iterations", type=int, default=4)
+    p.add_argument("--ls-iterations", type=int, default=8)
+    p.add_argument("--out", default=None, help="results folder")
+    p.add_argument("--ckpt-dir", default=None)
+    p.add_argument("--no-resume", action="store_true")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+
+    size = SIZES[args.size]
+
+    def pick(name):
+        value = getattr(args, name)
+        return size[name] if value is None else value
+
+    env_steps = pick("env_steps")
+    env = HalfCheetah(
+        solver_iterations=args.solver_iterations, ls_iterations=args.ls_iterations
+    )
+    config = half_cheetah_preset(
+        env,
+        comp_steps=pick("comp_steps"),
+        buffer_size=pick("buffer_size"),
+        intensity=LinearRamp(min_capacity=100),
+        max_episodes=env_steps // 1000 + 2,
+    )
+    spec = SweepSpec(
+        name="cheetah",
+        config=config,
+        constants=parse_constants(pick("constants")),
+        include_fixed_point=not args.no_fixed_point,
+        seeds=pick("seeds"),
+        episodes=None,
+        env_steps=env_steps,
+        chunk_steps=pick("chunk_steps"),
+        seed=args.seed,
+    )
+    out = pathlib.Path(args.out or f"runs/cheetah-{args.size}")
+    result = run_sweep(
+        spec,
+        out,
+        ckpt_dir=args.ckpt_dir,
+        resume=not args.no_resume,
+        progress=False if args.no_progress else None,
+        smooth=3,
+    )
+    print(
+        f"wrote {result.csv_path} and {len(result.figures)} figures "
+        f"({result.wall_seconds:.0f} s, {result.chunks_run} chunks)"
+    )
+
+
+if __name__ == "__main__":
+    main()
