@@ -1,5 +1,18 @@
 """Environments with the gymnax-style contract of :mod:`acerjax.envs.base`."""
 
 from acerjax.envs.base import BoxActions, DiscreteActions, Environment
+from acerjax.envs.octopus import OctopusArm, OctopusParams, OctopusState
+from acerjax.envs.wrappers import AutoResetState, AutoResetWrapper
 
-__all__ = ["BoxActions", "DiscreteActions", "Environment"]
+# The MJX half-cheetah lives in ``acerjax.envs.cheetah`` and is not imported
+# here: importing it loads MuJoCo/MJX/Brax (seconds) for every user.
+__all__ = [
+    "AutoResetState",
+    "AutoResetWrapper",
+    "BoxActions",
+    "DiscreteActions",
+    "Environment",
+    "OctopusArm",
+    "OctopusParams",
+    "OctopusState",
+]

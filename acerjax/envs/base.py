@@ -1,4 +1,3 @@
-# NOTE TO PARALLEL ENGINEERS: read /work/main/acerjax/envs/octopus/READ_FIRST_RULES.md (common rules). Lead removes this line.
 """The environment contract every acerjax environment satisfies (gymnax-style).
 
 An environment is a stateless object holding only *static* structure (sizes,
@@ -19,6 +18,11 @@ environment provides ``info["success"]`` (bool, shape ``()``).
 
 Auto-reset is not done inside ``step``: it is a wrapper used by the learner
 (``acerjax.envs.wrappers``), so a plain ``step`` stays a pure transition.
+Under ``vmap`` that wrapper computes a reset on *every* step (a select, not a
+branch), so an environment whose reset does heavy work that depends on
+``params`` only (the octopus arm simulates its start poses) can hand that work
+to :meth:`Environment.reset_cache` once per episode stream and reset cheaply
+with :meth:`Environment.reset_with_cache`.
 """
 
 from __future__ import annotations
@@ -104,3 +108,19 @@ class Environment(abc.ABC, Generic[TEnvState, TEnvParams]):
           float scalar, ``terminated``/``truncated`` bool scalars, ``info`` a
           dict with at least ``"success"`` (bool scalar).
         """
+
+    def reset_cache(self, params: TEnvParams) -> Any:
+        """Work of :meth:`reset` that depends on ``params`` only (default: none).
+
+        Computed once by the auto-reset wrapper and kept in its state; the
+        default environment has nothing to cache and returns ``None``.
+        """
+        del params
+        return None
+
+    def reset_with_cache(
+        self, key: jax.Array, params: TEnvParams, cache: Any
+    ) -> tuple[jax.Array, TEnvState]:
+        """:meth:`reset` given ``reset_cache(params)``; must equal ``reset``."""
+        del cache
+        return self.reset(key, params)

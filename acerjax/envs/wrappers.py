@@ -13,8 +13,24 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 from acerjax.envs.base import ActionSpace, Environment
+
+
+@struct.dataclass
+class AutoResetState:
+    """The wrapped environment's state and its :meth:`reset_cache` result.
+
+    Attributes:
+      env_state: the wrapped environment's state.
+      reset_cache: ``env.reset_cache(params)``, computed once at :meth:`reset`
+        (it depends on ``params`` only), so the reset computed on every step
+        under ``vmap`` stays cheap.
+    """
+
+    env_state: Any
+    reset_cache: Any
 
 
 class AutoResetWrapper(Environment):
@@ -55,9 +71,11 @@ class AutoResetWrapper(Environment):
         """The wrapped environment's action space."""
         return self.env.action_space
 
-    def reset(self, key: jax.Array, params: Any) -> tuple[jax.Array, Any]:
-        """Start an episode (the wrapped ``reset``)."""
-        return self.env.reset(key, params)
+    def reset(self, key: jax.Array, params: Any) -> tuple[jax.Array, AutoResetState]:
+        """Start an episode (the wrapped ``reset``) and cache its static work."""
+        cache = self.env.reset_cache(params)
+        obs, env_state = self.env.reset_with_cache(key, params, cache)
+        return obs, AutoResetState(env_state=env_state, reset_cache=cache)
 
     def step(self, key: jax.Array, state: Any, action: jax.Array, params: Any):
         """One step; after an episode end, the reset observation and state.
@@ -74,13 +92,16 @@ class AutoResetWrapper(Environment):
         """
         key_step, key_reset = jax.random.split(key)
         next_obs, next_state, reward, terminated, truncated, info = self.env.step(
-            key_step, state, action, params
+            key_step, state.env_state, action, params
         )
-        reset_obs, reset_state = self.env.reset(key_reset, params)
+        reset_obs, reset_state = self.env.reset_with_cache(
+            key_reset, params, state.reset_cache
+        )
         done = jnp.logical_or(terminated, truncated)
-        state = jax.tree.map(
+        env_state = jax.tree.map(
             lambda r, s: jnp.where(done, r, s), reset_state, next_state
         )
+        state = AutoResetState(env_state=env_state, reset_cache=state.reset_cache)
         obs = jnp.where(done, reset_obs, next_obs)
         info = {**info, "next_obs": next_obs}
         return obs, state, reward, terminated, truncated, info

@@ -197,7 +197,10 @@ def run_sweep(
 
     log = CsvLogger(out / f"{spec.name}_curves.csv", CURVE_COLUMNS)
 
+    chunk_times = [time.perf_counter()]
+
     def on_chunk(chunk, carry, metrics):
+        chunk_times.append(time.perf_counter())
         log.append(
             chunk,
             _episode_rows(
@@ -261,6 +264,9 @@ def run_sweep(
             n for n, f in zip(names, metrics["fault/flag"], strict=True) if f
         ],
         "wall_seconds_this_process": wall,
+        # Host time between chunk commits (the first includes compilation;
+        # on a resume the first interval is the restore).
+        "chunk_seconds": list(np.diff(chunk_times).round(3)),
         "chunks_run_this_process": result.chunks_run,
         "resumed_from_chunk": result.resumed_from,
         "device": str(jax.devices()[0]),

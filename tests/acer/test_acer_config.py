@@ -167,7 +167,7 @@ def test_auto_reset_keeps_true_next_state(terminate):
             end and not terminate
         )
         if end:  # act next from the reset observation of a new episode
-            assert float(new_obs[1]) == 0.0 and int(state.time) == 0
+            assert float(new_obs[1]) == 0.0 and int(state.env_state.time) == 0
             assert float(new_obs[0]) != episode_ids[-1]
             episode_ids.append(float(new_obs[0]))
         else:
