@@ -15,12 +15,10 @@ physics and can blow up.
 
 from __future__ import annotations
 
-import argparse
-import pathlib
-
 from acerjax.acer import LinearRamp, half_cheetah_preset
 from acerjax.envs.cheetah import HalfCheetah
-from acerjax.experiment.sweep import SweepSpec, parse_constants, run_sweep
+from acerjax.experiment.cli import pick, run_sweep_from_args, sweep_parser
+from acerjax.experiment.sweep import SweepSpec, parse_constants
 
 SIZES = {
     "small": dict(
@@ -43,65 +41,36 @@ SIZES = {
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--size", choices=sorted(SIZES), default="small")
-    p.add_argument("--seeds", type=int)
+    p = sweep_parser(__doc__.splitlines()[0], SIZES)
     p.add_argument("--env-steps", type=int, help="environment steps per learner")
-    p.add_argument("--constants", nargs="*", help="constant step-sizes, e.g. 1e-5")
-    p.add_argument("--no-fixed-point", action="store_true")
-    p.add_argument("--comp-steps", type=int, help="replay steps per env step")
-    p.add_argument("--buffer-size", type=int)
-    p.add_argument("--chunk-steps", type=int, help="env steps per checkpoint")
+    p.add_argument("--buffer-size", type=int, help="replay database size")
     p.add_argument("--solver-iterations", type=int, default=4)
     p.add_argument("--ls-iterations", type=int, default=8)
-    p.add_argument("--out", default=None, help="results folder")
-    p.add_argument("--ckpt-dir", default=None)
-    p.add_argument("--no-resume", action="store_true")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
-
     size = SIZES[args.size]
-
-    def pick(name):
-        value = getattr(args, name)
-        return size[name] if value is None else value
-
-    env_steps = pick("env_steps")
+    env_steps = pick(args, size, "env_steps")
     env = HalfCheetah(
         solver_iterations=args.solver_iterations, ls_iterations=args.ls_iterations
     )
     config = half_cheetah_preset(
         env,
-        comp_steps=pick("comp_steps"),
-        buffer_size=pick("buffer_size"),
+        comp_steps=pick(args, size, "comp_steps"),
+        buffer_size=pick(args, size, "buffer_size"),
         intensity=LinearRamp(min_capacity=100),
         max_episodes=env_steps // 1000 + 2,
     )
     spec = SweepSpec(
         name="cheetah",
         config=config,
-        constants=parse_constants(pick("constants")),
+        constants=parse_constants(pick(args, size, "constants")),
         include_fixed_point=not args.no_fixed_point,
-        seeds=pick("seeds"),
+        seeds=pick(args, size, "seeds"),
         episodes=None,
         env_steps=env_steps,
-        chunk_steps=pick("chunk_steps"),
+        chunk_steps=pick(args, size, "chunk_steps"),
         seed=args.seed,
     )
-    out = pathlib.Path(args.out or f"runs/cheetah-{args.size}")
-    result = run_sweep(
-        spec,
-        out,
-        ckpt_dir=args.ckpt_dir,
-        resume=not args.no_resume,
-        progress=False if args.no_progress else None,
-        smooth=3,
-    )
-    print(
-        f"wrote {result.csv_path} and {len(result.figures)} figures "
-        f"({result.wall_seconds:.0f} s, {result.chunks_run} chunks)"
-    )
+    run_sweep_from_args(spec, args, default_out=f"runs/cheetah-{args.size}", smooth=3)
 
 
 if __name__ == "__main__":

@@ -15,11 +15,9 @@ performance. ``--size paper`` is the paper's setting (10 seeds, constants
 
 from __future__ import annotations
 
-import argparse
-import pathlib
-
 from acerjax.acer import LinearRamp, octopus_preset
-from acerjax.experiment.sweep import SweepSpec, parse_constants, run_sweep
+from acerjax.experiment.cli import pick, run_sweep_from_args, sweep_parser
+from acerjax.experiment.sweep import SweepSpec, parse_constants
 
 SIZES = {
     "small": dict(
@@ -42,62 +40,31 @@ SIZES = {
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--size", choices=sorted(SIZES), default="small")
-    p.add_argument("--seeds", type=int)
-    p.add_argument("--episodes", type=int)
-    p.add_argument("--constants", nargs="*", help="constant step-sizes, e.g. 1e-2")
-    p.add_argument("--no-fixed-point", action="store_true")
-    p.add_argument("--comp-steps", type=int, help="replay steps per env step")
-    p.add_argument("--chunk-steps", type=int, help="env steps per checkpoint")
+    p = sweep_parser(__doc__.splitlines()[0], SIZES)
+    p.add_argument("--episodes", type=int, help="episodes per learner")
     p.add_argument(
-        "--max-steps",
-        type=int,
-        default=None,
-        help="env steps per learner at most (default episodes × 500)",
+        "--max-steps", type=int, help="env steps per learner at most (episodes × 500)"
     )
-    p.add_argument("--out", default=None, help="results folder")
-    p.add_argument("--ckpt-dir", default=None)
-    p.add_argument(
-        "--no-resume", action="store_true", help="refuse to start if checkpoints exist"
-    )
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
-
     size = SIZES[args.size]
-    pick = lambda name: (
-        getattr(args, name) if getattr(args, name) is not None else size[name]
-    )  # noqa: E731
-    episodes = pick("episodes")
+    episodes = pick(args, size, "episodes")
     config = octopus_preset(
-        comp_steps=pick("comp_steps"),
+        comp_steps=pick(args, size, "comp_steps"),
         intensity=LinearRamp(min_capacity=size["min_capacity"]),
-        max_episodes=max(episodes, 1) + 50,
+        max_episodes=episodes + 50,
     )
     spec = SweepSpec(
         name="octopus",
         config=config,
-        constants=parse_constants(pick("constants")),
+        constants=parse_constants(pick(args, size, "constants")),
         include_fixed_point=not args.no_fixed_point,
-        seeds=pick("seeds"),
+        seeds=pick(args, size, "seeds"),
         episodes=episodes,
         env_steps=args.max_steps or episodes * 500,
-        chunk_steps=pick("chunk_steps"),
+        chunk_steps=pick(args, size, "chunk_steps"),
         seed=args.seed,
     )
-    out = pathlib.Path(args.out or f"runs/octopus-{args.size}")
-    result = run_sweep(
-        spec,
-        out,
-        ckpt_dir=args.ckpt_dir,
-        resume=not args.no_resume,
-        progress=False if args.no_progress else None,
-    )
-    print(
-        f"wrote {result.csv_path} and {len(result.figures)} figures "
-        f"({result.wall_seconds:.0f} s, {result.chunks_run} chunks)"
-    )
+    run_sweep_from_args(spec, args, default_out=f"runs/octopus-{args.size}")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,58 @@
+"""Command-line flags shared by the sweep scripts in ``experiments/``."""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+from collections.abc import Mapping
+from typing import Any
+
+
+def sweep_parser(description: str, sizes: Mapping[str, Mapping[str, Any]]):
+    """An ``ArgumentParser`` with the flags every sweep script takes.
+
+    ``--size`` picks a preset from ``sizes``; every other flag left unset falls
+    back to that preset (see :func:`pick`).
+    """
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument("--size", choices=sorted(sizes), default="small")
+    p.add_argument("--seeds", type=int, help="runs per setting")
+    p.add_argument("--constants", nargs="*", help="constant step-sizes, e.g. 1e-2")
+    p.add_argument("--no-fixed-point", action="store_true")
+    p.add_argument("--comp-steps", type=int, help="replay steps per env step")
+    p.add_argument("--chunk-steps", type=int, help="env steps per checkpoint")
+    p.add_argument("--out", default=None, help="results folder")
+    p.add_argument("--ckpt-dir", default=None, help="checkpoint folder")
+    p.add_argument(
+        "--no-resume", action="store_true", help="refuse to start if checkpoints exist"
+    )
+    p.add_argument("--seed", type=int, default=0, help="base PRNG seed")
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def pick(args: argparse.Namespace, size: Mapping[str, Any], name: str) -> Any:
+    """The flag ``name`` if given, else the size preset's value."""
+    value = getattr(args, name)
+    return size[name] if value is None else value
+
+
+def run_sweep_from_args(
+    spec, args: argparse.Namespace, *, default_out: str, smooth: int = 10
+):
+    """Runs ``spec`` with the output/resume/progress flags and prints a line."""
+    from acerjax.experiment.sweep import run_sweep  # keeps this module light
+
+    result = run_sweep(
+        spec,
+        pathlib.Path(args.out or default_out),
+        ckpt_dir=args.ckpt_dir,
+        resume=not args.no_resume,
+        progress=False if args.no_progress else None,
+        smooth=smooth,
+    )
+    print(
+        f"wrote {result.csv_path} and {len(result.figures)} figures "
+        f"({result.wall_seconds:.0f} s, {result.chunks_run} chunks)"
+    )
+    return result
