@@ -4,7 +4,7 @@ All learners (settings × seeds) are one vmapped program over a batched MJX
 half-cheetah (1000-step episodes, truncated); the run is split into
 checkpointed chunks and resumes when rerun with the same flags.
 
-    python experiments/cheetah.py                      # small default (CPU)
+    python experiments/cheetah.py          # small default (~6 min on 2 CPU cores)
     python experiments/cheetah.py --size paper --out docs/results  # 10⁶ steps
 
 The solver default (iterations=4, ls_iterations=8) follows
@@ -23,11 +23,11 @@ from acerjax.experiment.sweep import SweepSpec, parse_constants
 SIZES = {
     "small": dict(
         seeds=2,
-        env_steps=3000,
+        env_steps=20_000,
         constants=("1e-5",),
-        comp_steps=5,
-        buffer_size=10_000,
-        chunk_steps=1000,
+        comp_steps=10,
+        buffer_size=20_000,
+        chunk_steps=2000,
     ),
     "paper": dict(
         seeds=10,

@@ -20,6 +20,13 @@ from acerjax.experiment.fingerprint import (
 )
 from acerjax.experiment.progress import ChunkProgress
 from acerjax.experiment.runner import RunResult, run_chunks
+from acerjax.experiment.sharding import (
+    learner_mesh,
+    maybe_initialize_distributed,
+    pad_learners,
+    shard_learners,
+    unpad,
+)
 from acerjax.experiment.store import CheckpointStore
 
 __all__ = [
@@ -32,8 +39,13 @@ __all__ = [
     "config_differences",
     "config_fingerprint",
     "describe_config",
+    "learner_mesh",
+    "maybe_initialize_distributed",
+    "pad_learners",
     "read_manifest",
     "restore_checkpoint",
     "run_chunks",
     "save_checkpoint",
+    "shard_learners",
+    "unpad",
 ]

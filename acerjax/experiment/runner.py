@@ -68,6 +68,7 @@ def run_chunks(
     on_rewind: Callable[[int], None] | None = None,
     progress: ChunkProgress | None = None,
     stop_when: Callable[[Metrics], bool] | None = None,
+    place: Callable[[Carry], Carry] | None = None,
 ) -> RunResult[Carry]:
     """Runs ``total_chunks`` chunks, resuming from the newest checkpoint.
 
@@ -93,6 +94,9 @@ def run_chunks(
         resume); ``True`` ends the run early, e.g. once every learner has
         finished its episodes. It must depend on the metrics alone, so a
         resumed run stops where an uninterrupted one would.
+      place: ``place(carry)`` lays out the fresh or the restored carry before
+        the first chunk, e.g. :func:`~acerjax.experiment.sharding.shard_learners`
+        (a restore lands on the default device).
 
     Returns:
       A :class:`RunResult`: the final carry and metrics, where this process
@@ -126,6 +130,8 @@ def run_chunks(
 
     if last is None:
         carry, metrics, first = _strong(init_fn()), None, 0
+        if place is not None:
+            carry = place(carry)
         if on_rewind is not None:
             on_rewind(0)
     else:
@@ -146,6 +152,8 @@ def run_chunks(
         saved = store.restore(last, like, config=config)
         _log.info("resuming from the checkpoint of chunk %d in %s", last, ckpt_dir)
         carry, metrics, first = saved["carry"], saved["metrics"], last + 1
+        if place is not None:
+            carry = place(carry)
         if on_rewind is not None:
             on_rewind(last)
         if on_chunk is not None:

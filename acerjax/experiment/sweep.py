@@ -10,6 +10,12 @@ resumes. The run ends when every learner has finished ``episodes`` episodes
 
 Seed ``k`` of every setting starts from the same key, so settings differ only
 in their step-size rule (common random numbers), and different seeds differ.
+
+The learner axis is sharded over every device (:mod:`acerjax.experiment.sharding`):
+the batch is padded to a multiple of the device count with copies of the last
+learner, which are dropped from the CSV, the progress bar, the stop condition
+and the summary. Learners are independent, so the results do not depend on
+the device count (``tests/experiment/test_sharding.py``).
 """
 
 from __future__ import annotations
@@ -31,6 +37,13 @@ from acerjax.analysis.curves import read_curves_csv
 from acerjax.experiment.csvlog import CsvLogger
 from acerjax.experiment.progress import ChunkProgress
 from acerjax.experiment.runner import run_chunks
+from acerjax.experiment.sharding import (
+    learner_mesh,
+    learner_sharding,
+    pad_learners,
+    shard_learners,
+    unpad,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -152,6 +165,7 @@ def run_sweep(
     resume: bool = True,
     progress: bool | None = None,
     smooth: int = 10,
+    devices: Sequence[jax.Device] | None = None,
 ) -> SweepResult:
     """Runs (or resumes) a sweep and writes its CSV, figures and a summary.
 
@@ -163,6 +177,8 @@ def run_sweep(
       resume: ``False`` refuses to start when checkpoints exist.
       progress: progress bar (``None``: only on a terminal).
       smooth: moving-average window (episodes) of the figures.
+      devices: the devices the learners are sharded over (default
+        ``jax.devices()``, all of them; one device makes sharding a no-op).
 
     Returns:
       A :class:`SweepResult`.
@@ -179,12 +195,31 @@ def run_sweep(
         num_seeds=spec.seeds,
     )
     learner.validate(hparams)
+    if jax.process_count() > 1:
+        # The checkpoint writer gathers the whole carry onto one host
+        # (``jax.device_get``), which a multi-process array does not allow.
+        raise NotImplementedError(
+            "run_sweep does not yet save multi-process checkpoints; see "
+            "docs/scaling.md"
+        )
     num = len(names)
     seed_of = [i % spec.seeds for i in range(num)]
     seed_keys = jax.random.split(jax.random.key(spec.seed), spec.seeds)
     keys = seed_keys[jnp.asarray(seed_of)]
+    mesh = learner_mesh(devices)
+    sharding = learner_sharding(mesh)
+    (keys, hparams), _ = pad_learners((keys, hparams), mesh.size)
+    num_padded = len(keys)
+    keys, hparams = shard_learners((keys, hparams), mesh)
     init = learner.jit_batched_init()
-    run = learner.jit_batched_run(spec.chunk_steps, donate=True)
+    # Fixed in/out shardings keep the donated carry split over the devices
+    # chunk after chunk (and place a restored carry before the first call).
+    run = jax.jit(
+        learner.jit_batched_run(spec.chunk_steps),
+        in_shardings=sharding,
+        out_shardings=sharding,
+        donate_argnums=(0,),
+    )
 
     def chunk_fn(state):
         # Read before the call: ``run`` donates (and so deletes) its input.
@@ -195,12 +230,20 @@ def run_sweep(
     def init_fn():
         return init(keys, hparams)
 
+    def place(carry):
+        return shard_learners(carry, mesh)
+
+    def real(metrics):
+        # One host transfer, then the padded copies are dropped.
+        return unpad(jax.device_get(metrics), num)
+
     log = CsvLogger(out / f"{spec.name}_curves.csv", CURVE_COLUMNS)
 
     chunk_times = [time.perf_counter()]
 
     def on_chunk(chunk, carry, metrics):
         chunk_times.append(time.perf_counter())
+        metrics = real(metrics)
         log.append(
             chunk,
             _episode_rows(
@@ -213,6 +256,7 @@ def run_sweep(
         )
 
     def stats(metrics):
+        metrics = real(metrics)
         count = np.asarray(metrics["episode/count"])
         ret = np.asarray(metrics["episode/return"])
         last = ret[np.arange(num), np.clip(count - 1, 0, ret.shape[1] - 1)]
@@ -224,6 +268,7 @@ def run_sweep(
     def done(metrics):
         if spec.episodes is None:
             return False
+        metrics = real(metrics)
         finished = np.asarray(metrics["episode/count"]) >= spec.episodes
         frozen = np.asarray(metrics["fault/flag"])
         return bool(np.all(finished | frozen))
@@ -234,17 +279,23 @@ def run_sweep(
         enabled=progress,
         desc=spec.name,
     )
+    config = spec.fingerprint()
+    if num_padded != num:
+        # The carry's shape holds the padding: a checkpoint resumes only on a
+        # device count that pads to the same size (no padding is always alike).
+        config["padded_learners"] = num_padded
     start = time.perf_counter()
     result = run_chunks(
         chunk_fn,
         init_fn,
         total_chunks=spec.total_chunks,
         ckpt_dir=ckpt,
-        config=spec.fingerprint(),
+        config=config,
         on_chunk=on_chunk,
         on_rewind=log.rewind,
         progress=bar,
         stop_when=done,
+        place=place,
     )
     wall = time.perf_counter() - start
     curves = learning_curves(read_curves_csv(log.path), smooth=smooth)
@@ -254,7 +305,7 @@ def run_sweep(
         prefix=spec.name,
         with_success=spec.episodes is not None,
     )
-    metrics = jax.tree.map(np.asarray, result.metrics)
+    metrics = real(result.metrics)
     summary = {
         "settings": sorted(set(names), key=names.index),
         "learners": num,
@@ -269,7 +320,9 @@ def run_sweep(
         "chunk_seconds": list(np.diff(chunk_times).round(3)),
         "chunks_run_this_process": result.chunks_run,
         "resumed_from_chunk": result.resumed_from,
-        "device": str(jax.devices()[0]),
+        "device": str(mesh.devices.flat[0]),
+        "device_count": mesh.size,
+        "padded_learners": num_padded - num,
     }
     (out / f"{spec.name}_summary.json").write_text(json.dumps(summary, indent=1))
     return SweepResult(
