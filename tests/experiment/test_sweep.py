@@ -1,0 +1,93 @@
+"""The sweep driver: CSV rows per finished episode, early stop, exact resume."""
+
+import csv
+import pathlib
+import shutil
+import sys
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "acer"))
+from acer_toy_setup import toy_config  # noqa: E402
+
+from acerjax.experiment.sweep import SweepSpec, run_sweep  # noqa: E402
+
+EPISODES = 4
+
+
+def _spec():
+    return SweepSpec(
+        name="toy",
+        config=toy_config(True, comp_steps=2, max_episodes=40),
+        constants=(1e-2,),
+        seeds=2,
+        episodes=EPISODES,
+        env_steps=3000,
+        chunk_steps=100,
+    )
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep_full")
+    return out, run_sweep(_spec(), out, progress=False, smooth=1)
+
+
+def test_one_row_per_finished_episode_and_early_stop(full_run):
+    out, result = full_run
+    rows = _rows(out / "toy_curves.csv")
+    keys = [(r["setting"], r["seed"], int(r["episode"])) for r in rows]
+    assert len(keys) == len(set(keys))  # no duplicates
+    expected = {
+        (s, str(k), e)
+        for s in ("fixed_point", "const_1e-02")
+        for k in range(2)
+        for e in range(EPISODES)
+    }
+    assert set(keys) == expected  # episodes past the target are not logged
+    # The run stopped at the first chunk in which every learner had finished
+    # EPISODES episodes, well before its 3000-step budget.
+    counts = result.metrics["episode/count"]
+    assert counts.min() >= EPISODES
+    steps = int(result.metrics["train/env_steps"].max())
+    assert steps < 3000 and steps % 100 == 0
+    assert sorted(p.name for p in (out / "figures").iterdir()) == sorted(
+        f"toy_{n}.png"
+        for n in (
+            "return",
+            "efficiency",
+            "duration",
+            "duration_fp",
+            "return_fp",
+            "step_sizes",
+        )
+    )
+    # Rows carry the learner's own episode data (lengths are positive ints,
+    # constants log their constant step-size).
+    for r in rows:
+        assert int(r["length"]) >= 1
+        if r["setting"] == "const_1e-02":
+            assert float(r["actor_step_size"]) == pytest.approx(1e-2)
+
+
+def test_resume_after_losing_checkpoints_gives_identical_results(full_run, tmp_path):
+    out_full, result_full = full_run
+    out = tmp_path / "sweep"
+    first = run_sweep(_spec(), out, progress=False, smooth=1)
+    # An interrupted run: the newest checkpoints never made it to disk and the
+    # CSV holds rows of chunks after the surviving checkpoint.
+    ckpts = sorted((out / "checkpoints" / "toy").glob("chunk_*"))
+    for c in ckpts[1:]:
+        shutil.rmtree(c)
+    again = run_sweep(_spec(), out, progress=False, smooth=1)
+    assert again.resumed_from is not None and again.chunks_run >= 1
+    assert _rows(out / "toy_curves.csv") == _rows(out_full / "toy_curves.csv")
+    for key in ("episode/return", "episode/length", "train/env_steps"):
+        np.testing.assert_array_equal(again.metrics[key], result_full.metrics[key])
+        np.testing.assert_array_equal(first.metrics[key], result_full.metrics[key])
