@@ -199,8 +199,7 @@ def run_sweep(
         # The checkpoint writer gathers the whole carry onto one host
         # (``jax.device_get``), which a multi-process array does not allow.
         raise NotImplementedError(
-            "run_sweep does not yet save multi-process checkpoints; see "
-            "docs/scaling.md"
+            "run_sweep does not yet save multi-process checkpoints; see docs/scaling.md"
         )
     num = len(names)
     seed_of = [i % spec.seeds for i in range(num)]
