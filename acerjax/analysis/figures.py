@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import pathlib
 
-import matplotlib
+# Figure objects, not pyplot: no global backend is chosen or changed, so the
+# library works the same in scripts, under CI and inline in a notebook.
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-
-from acerjax.analysis.curves import SettingCurves  # noqa: E402
+from acerjax.analysis.curves import SettingCurves
 
 _FIXED_POINT = "fixed_point"
 
@@ -38,7 +37,6 @@ def _save(fig, out_dir: pathlib.Path, name: str) -> pathlib.Path:
     path = out_dir / f"{name}.png"
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
@@ -68,7 +66,8 @@ def plot_sweep(
     ordered = _sorted(curves)
     paths = []
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig = Figure(figsize=(6, 4))
+    ax = fig.subplots()
     for c in ordered:
         ax.plot(c.episode, c.return_mean, **_style(c))
     ax.set(xlabel=x_label, ylabel="average reward (episode return)")
@@ -76,7 +75,8 @@ def plot_sweep(
     paths.append(_save(fig, out, f"{prefix}_return"))
 
     if with_success:
-        fig, ax = plt.subplots(figsize=(6, 4))
+        fig = Figure(figsize=(6, 4))
+        ax = fig.subplots()
         for c in ordered:
             ax.plot(c.episode, c.success, **_style(c))
         ax.set(xlabel=x_label, ylabel="efficiency (ratio of runs reaching the goal)")
@@ -84,7 +84,8 @@ def plot_sweep(
         ax.legend(fontsize=8)
         paths.append(_save(fig, out, f"{prefix}_efficiency"))
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig = Figure(figsize=(6, 4))
+    ax = fig.subplots()
     for c in ordered:
         ax.plot(c.episode, c.length_mean, **_style(c))
     ax.set(xlabel=x_label, ylabel="duration [steps]")
@@ -97,7 +98,8 @@ def plot_sweep(
             ("duration_fp", fp.length_mean, fp.length_std, "duration [steps]"),
             ("return_fp", fp.return_mean, fp.return_std, "episode return"),
         ):
-            fig, ax = plt.subplots(figsize=(6, 4))
+            fig = Figure(figsize=(6, 4))
+            ax = fig.subplots()
             ax.plot(fp.episode, mean, color="black", label="fixed point (mean)")
             ax.fill_between(
                 fp.episode, mean - std, mean + std, alpha=0.3, label="one sigma"
@@ -106,7 +108,8 @@ def plot_sweep(
             ax.legend(fontsize=8)
             paths.append(_save(fig, out, f"{prefix}_{name}"))
 
-        fig, ax = plt.subplots(figsize=(6, 4))
+        fig = Figure(figsize=(6, 4))
+        ax = fig.subplots()
         ax.semilogy(fp.episode, fp.actor_step_size, label="actor")
         ax.semilogy(fp.episode, fp.critic_step_size, label="critic")
         ax.set(xlabel=x_label, ylabel="step-size (geometric mean, eq. 21)")

@@ -1,0 +1,559 @@
+"""Writes the notebooks of this folder from the cell sources below.
+
+The notebooks are generated so that they are reviewable as code and stored
+without outputs: edit this file, then run ``python notebooks/_build.py``.
+``tests/test_notebooks.py`` executes every notebook top to bottom with
+``ACERJAX_NOTEBOOK_TEST=1`` (small sizes) and checks that the committed files
+are what this script writes.
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+import nbformat
+
+HERE = pathlib.Path(__file__).resolve().parent
+
+INSTALL = """\
+# Install acerjax if this kernel does not have it yet (a fresh Colab machine).
+# From a clone of the repository (this notebook in its notebooks/ folder) it
+# installs the checkout; elsewhere, clone the repository first:
+#   !git clone <the acerjax repository URL> && %cd acerjax/notebooks
+import importlib.util
+import pathlib
+import subprocess
+import sys
+
+if importlib.util.find_spec("acerjax") is None:
+    repo = pathlib.Path.cwd().parent
+    if not (repo / "pyproject.toml").exists() or not (repo / "acerjax").is_dir():
+        raise RuntimeError(
+            "acerjax is not installed and this notebook is not in a clone of the "
+            "repository: clone it and open the notebook from its notebooks/ folder"
+        )
+    pip = [sys.executable, "-m", "pip", "install", "-q", "-e", str(repo)]
+    subprocess.check_call(pip)
+    sys.path.insert(0, str(repo))  # the editable install is seen after a restart
+"""
+
+SIZE = """\
+# Sizes. The test suite sets ACERJAX_NOTEBOOK_TEST=1 to run this notebook in
+# seconds; set SMALL = False for a run that learns something.
+import os
+
+SMALL = os.environ.get("ACERJAX_NOTEBOOK_TEST") == "1"
+"""
+
+
+def md(text: str):
+    return nbformat.v4.new_markdown_cell(text.strip())
+
+
+def code(text: str):
+    return nbformat.v4.new_code_cell(text.strip())
+
+
+# ---------------------------------------------------------------------------
+QUICKSTART = [
+    md("""
+# acerjax quickstart: the fixed-point learner on the octopus arm
+
+Actor–critic with experience replay whose actor and critic step-sizes are set
+on-line by the fixed-point method (Wawrzyński & Tanwani 2013) — there is no
+learning rate to tune. This notebook trains 10 seeds of that learner on the
+octopus arm as one `jit(vmap(...))` program, plots the average reward and the
+efficiency (ratio of runs reaching the goal) with one-sigma bands, shows the
+step-sizes the method found, and renders a trained arm reaching for a goal.
+
+With `SMALL = True` (what the tests run) the budget is a few hundred
+environment steps with 5 replay steps each: it shows the mechanics, not
+learned behaviour. The paper's budget (240 episodes, 100 replay steps per
+step) takes hours on a CPU and is what `experiments/octopus.py --size paper`
+runs.
+"""),
+    code(INSTALL),
+    code(SIZE),
+    code("""
+import jax
+import jax.numpy as jnp
+import matplotlib.pyplot as plt
+import numpy as np
+from IPython.display import Image, display
+
+import acerjax
+from acerjax.acer import LinearRamp
+from acerjax.analysis import learning_curves
+
+SEEDS = 10
+COMP_STEPS = 5 if SMALL else 100          # replay steps per environment step
+CHUNK = 300 if SMALL else 5_000           # environment steps per jitted call
+CHUNKS = 4 if SMALL else 30
+config = acerjax.octopus_preset(
+    comp_steps=COMP_STEPS,
+    buffer_size=2_000 if SMALL else 10_000,
+    intensity=LinearRamp(min_capacity=100 if SMALL else 1_000),
+    max_episodes=100 if SMALL else 400,
+)
+print(config.env, "| actor", config.actor_hidden, "| critic", config.critic_hidden)
+"""),
+    md("""
+## Train 10 seeds at once
+
+`hparam_grid` builds one batch of hyperparameters (here only the fixed-point
+setting, repeated per seed); `jit_batched_init` / `jit_batched_run` are
+`jit(vmap(...))` over that batch. Every call advances all learners by `CHUNK`
+environment steps; the carry could be checkpointed between calls
+(`acerjax.experiment.run_sweep` does that, see `sweeps.ipynb`).
+"""),
+    code("""
+learner = acerjax.make_learner(config)
+hparams, names = acerjax.hparam_grid(config.hparams, [], num_seeds=SEEDS)
+learner.validate(hparams)
+keys = jax.random.split(jax.random.key(0), SEEDS)
+states = learner.jit_batched_init()(keys, hparams)
+run = learner.jit_batched_run(CHUNK)
+for chunk in range(CHUNKS):
+    states, metrics = run(states, hparams)
+    count = np.asarray(metrics["episode/count"])
+    print(f"chunk {chunk}: episodes finished per seed {count.tolist()}")
+"""),
+    md("""
+## Average reward and efficiency, one-sigma bands
+
+Every finished episode is a row (setting, seed, episode, return, …);
+`acerjax.analysis.learning_curves` averages them over seeds, up to the number
+of episodes every seed has finished.
+"""),
+    code("""
+m = jax.tree.map(np.asarray, metrics)
+rows = [
+    {
+        "setting": names[i], "seed": i, "episode": e,
+        "return": m["episode/return"][i, e], "length": m["episode/length"][i, e],
+        "success": m["episode/success"][i, e],
+        "actor_step_size": m["episode/actor_step_size"][i, e],
+        "critic_step_size": m["episode/critic_step_size"][i, e],
+    }
+    for i in range(SEEDS) for e in range(m["episode/count"][i])
+]
+fp = learning_curves(rows)["fixed_point"]
+print(f"{len(fp.episode)} episodes finished by all {fp.seeds} seeds")
+
+fig, (ax_r, ax_e) = plt.subplots(1, 2, figsize=(10, 3.5))
+ax_r.plot(fp.episode, fp.return_mean, color="black", label="mean")
+ax_r.fill_between(fp.episode, fp.return_mean - fp.return_std,
+                  fp.return_mean + fp.return_std, alpha=0.3, label="one sigma")
+ax_r.set(xlabel="episode", ylabel="average reward (episode return)")
+# Efficiency: the ratio of seeds reaching the goal; its across-seed one-sigma
+# spread is that of a 0/1 outcome, sqrt(p (1 - p)).
+sigma = np.sqrt(fp.success * (1 - fp.success))
+ax_e.plot(fp.episode, fp.success, color="black", label="efficiency")
+ax_e.fill_between(fp.episode, np.clip(fp.success - sigma, 0, 1),
+                  np.clip(fp.success + sigma, 0, 1), alpha=0.3, label="one sigma")
+ax_e.set(xlabel="episode", ylabel="ratio of runs reaching the goal", ylim=(-0.02, 1.02))
+for ax in (ax_r, ax_e):
+    ax.legend(fontsize=8)
+fig.tight_layout()
+fig.savefig("quickstart_curves.png", dpi=80)
+# Shown from the file, not with plt.show(): acerjax.analysis selects
+# matplotlib's Agg backend on import, which turns off inline plots.
+plt.close(fig)
+display(Image(filename="quickstart_curves.png"))
+"""),
+    md("""
+## The estimated step-sizes
+
+Each learner starts at β₀ = 1 (blindly, as in the paper); the fixed-point
+method halves β on instability and otherwise adapts it at the end of each
+estimation period.
+"""),
+    code("""
+beta_actor = m["train/actor_step_size"]
+beta_critic = m["train/critic_step_size"]
+for i in range(SEEDS):
+    halvings = m["train/actor_halvings"][i], m["train/critic_halvings"][i]
+    print(f"seed {i}: actor β = {beta_actor[i]:.3g}  "
+          f"critic β = {beta_critic[i]:.3g}  (halvings {halvings[0]} / {halvings[1]})")
+print("max step-size:", float(max(beta_actor.max(), beta_critic.max())))
+"""),
+    md("""
+## Render a trained arm reaching a goal
+
+Take seed 0's actor and act greedily (the most probable of the 6 discrete
+actions) from a fresh episode; `acerjax.envs.octopus.render.save_gif` draws
+the stacked arm states.
+"""),
+    code("""
+from acerjax.envs.octopus import render
+
+env = config.env
+params = env.default_params
+actor = jax.tree.map(lambda x: x[0], states.agent.actor_params)
+T = 60 if SMALL else 500
+
+
+@jax.jit
+def rollout(key):
+    obs, state = env.reset(key, params)
+
+    def step(carry, key):
+        obs, state = carry
+        action = jnp.argmax(learner.networks.actor_apply(actor, obs))
+        obs, state, reward, terminated, truncated, info = env.step(
+            key, state, action, params)
+        return (obs, state), (state.positions, info["success"])
+
+    _, (positions, success) = jax.lax.scan(step, (obs, state), jax.random.split(key, T))
+    return state.goal, positions, success
+
+
+goal, positions, success = rollout(jax.random.key(1))
+print("goal reached:", bool(np.asarray(success).any()))
+gif = render.save_gif("quickstart_arm.gif", positions, goal, stride=2 if SMALL else 5)
+display(Image(filename=gif))
+"""),
+]
+
+# ---------------------------------------------------------------------------
+OPTAX = [
+    md("""
+# `acerjax.fixed_point`: the fixed-point step-size in your own training loop
+
+`acerjax.fixed_point(alpha0=...)` is an `optax.GradientTransformationExtraArgs`:
+SGD whose step-size β is estimated on-line (Wawrzyński & Tanwani 2013,
+Algorithm 3). Its one requirement: each update also needs the gradient at the
+*anchor* `state.anchor` (θ*) **for the same sample**, passed as the keyword
+`grads_at_anchor`. This notebook
+
+1. fits an online linear regression and a small flax classifier next to SGD and
+   Adam,
+2. reads `state.step_size`,
+3. vmaps over seeds and over `alpha0` in one program,
+4. checkpoints the optimizer state with orbax.
+"""),
+    code(INSTALL),
+    code(SIZE),
+    code("""
+import functools
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import matplotlib.pyplot as plt
+import numpy as np
+import optax
+from IPython.display import Image, display
+
+import acerjax
+
+STEPS = 500 if SMALL else 5_000
+"""),
+    md("""
+## 1. Online linear regression
+
+One sample per step, from y = x·w + 0.1 noise. The loss is per sample, so
+`grads_at_anchor` is just the same `jax.grad` evaluated at `state.anchor`.
+For SGD and Adam the extra keyword is accepted and ignored
+(`optax.with_extra_args_support`), so the three share one loop.
+"""),
+    code("""
+W_TRUE = jnp.array([1.0, -2.0, 0.5])
+
+
+def sample(key):
+    key_x, key_noise = jax.random.split(key)
+    x = jax.random.normal(key_x, (3,))
+    return x, x @ W_TRUE + 0.1 * jax.random.normal(key_noise)
+
+
+def loss(params, x, y):
+    return 0.5 * (params["w"] @ x + params["b"] - y) ** 2
+
+
+def train_regression(opt, key, steps=STEPS):
+    params = {"w": jnp.zeros(3), "b": jnp.zeros(())}
+    state = opt.init(params)
+
+    def step(carry, key):
+        params, state = carry
+        x, y = sample(key)
+        g = jax.grad(loss)(params, x, y)
+        anchor = getattr(state, "anchor", params)  # only the fixed point has one
+        g_anchor = jax.grad(loss)(anchor, x, y)    # same sample, at θ*
+        updates, state = opt.update(g, state, params, grads_at_anchor=g_anchor)
+        params = optax.apply_updates(params, updates)
+        error = jnp.sum((params["w"] - W_TRUE) ** 2)
+        return (params, state), error
+
+    (params, state), errors = jax.lax.scan(step, (params, state),
+                                           jax.random.split(key, steps))
+    return params, state, errors
+
+
+optimizers = {
+    "fixed point (no lr)": acerjax.fixed_point(alpha0=0.2),
+    "sgd 1e-2": optax.with_extra_args_support(optax.sgd(1e-2)),
+    "adam 1e-2": optax.with_extra_args_support(optax.adam(1e-2)),
+}
+results = {name: jax.jit(functools.partial(train_regression, opt))(jax.random.key(0))
+           for name, opt in optimizers.items()}
+for name, (params, state, errors) in results.items():
+    print(f"{name:20s} ‖w − w*‖² = {float(errors[-1]):.2e}")
+fp_state = results["fixed point (no lr)"][1]
+print("fixed-point β =", float(fp_state.step_size),
+      "| halvings:", int(fp_state.num_halvings),
+      "| periods:", int(fp_state.num_periods))
+
+fig, ax = plt.subplots(figsize=(6, 3.5))
+for name, (_, _, errors) in results.items():
+    ax.semilogy(errors, label=name)
+ax.set(xlabel="step", ylabel="‖w − w*‖²")
+ax.legend(fontsize=8)
+fig.savefig("regression.png", dpi=80)
+plt.close(fig)
+display(Image(filename="regression.png"))
+"""),
+    md("""
+## 2. A small flax classifier
+
+Two noisy interleaved half-moons, minibatches of 16 drawn on-line. The loss is
+the minibatch mean, so `grads_at_anchor` is the gradient of that same
+minibatch at the anchor.
+"""),
+    code("""
+class MLP(nn.Module):
+    @nn.compact
+    def __call__(self, x):
+        x = nn.tanh(nn.Dense(32)(x))
+        return nn.Dense(2)(x)
+
+
+model = MLP()
+
+
+def moons(key, n):
+    key_label, key_angle, key_noise = jax.random.split(key, 3)
+    label = jax.random.bernoulli(key_label, 0.5, (n,)).astype(jnp.int32)
+    angle = jax.random.uniform(key_angle, (n,), maxval=jnp.pi)
+    x = jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)
+    x = jnp.where(label[:, None] == 1, jnp.array([1.0, 0.5]) - x, x)
+    return x + 0.1 * jax.random.normal(key_noise, x.shape), label
+
+
+def xent(params, x, label):
+    logits = model.apply(params, x)
+    return optax.softmax_cross_entropy_with_integer_labels(logits, label).mean()
+
+
+x_test, label_test = moons(jax.random.key(99), 1_000)
+
+
+def train_classifier(opt, key, steps=STEPS):
+    key_init, key_data = jax.random.split(key)
+    params = model.init(key_init, jnp.zeros((1, 2)))
+    state = opt.init(params)
+
+    def step(carry, key):
+        params, state = carry
+        x, label = moons(key, 16)
+        g = jax.grad(xent)(params, x, label)
+        g_anchor = jax.grad(xent)(getattr(state, "anchor", params), x, label)
+        updates, state = opt.update(g, state, params, grads_at_anchor=g_anchor)
+        return (optax.apply_updates(params, updates), state), None
+
+    (params, state), _ = jax.lax.scan(step, (params, state),
+                                      jax.random.split(key_data, steps))
+    accuracy = jnp.mean(jnp.argmax(model.apply(params, x_test), -1) == label_test)
+    return params, state, accuracy
+
+
+for name, opt in {
+    "fixed point (no lr)": acerjax.fixed_point(alpha0=0.2),
+    "sgd 1e-1": optax.with_extra_args_support(optax.sgd(1e-1)),
+    "adam 1e-2": optax.with_extra_args_support(optax.adam(1e-2)),
+}.items():
+    params, state, accuracy = jax.jit(functools.partial(train_classifier, opt))(
+        jax.random.key(1))
+    extra = f"  β = {float(state.step_size):.3g}" if hasattr(state, "step_size") else ""
+    print(f"{name:20s} test accuracy {float(accuracy):.3f}{extra}")
+"""),
+    md("""
+## 3. vmap over seeds and `alpha0`
+
+The numeric keywords of `fixed_point` may be (traced) arrays, so one jitted
+program trains a grid of seeds × `alpha0`.
+"""),
+    code("""
+alpha0s = jnp.array([0.05, 0.2, 0.8])
+seeds = jax.random.split(jax.random.key(2), 4)
+
+
+def run_one(key, alpha0):
+    _, state, errors = train_regression(acerjax.fixed_point(alpha0=alpha0), key)
+    return state.step_size, errors[-1]
+
+
+grid = jax.jit(jax.vmap(jax.vmap(run_one, in_axes=(None, 0)), in_axes=(0, None)))
+step_sizes, final_errors = grid(seeds, alpha0s)   # [seeds, alpha0s]
+print("β (rows: seeds, columns: alpha0 =", alpha0s.tolist(), ")")
+print(np.asarray(step_sizes).round(4))
+print("final ‖w − w*‖²:")
+print(np.asarray(final_errors))
+"""),
+    md("""
+## 4. Checkpoint the optimizer state with orbax
+
+`FixedPointState` is a NamedTuple of arrays (and the parameter pytree for the
+anchor and the sums), so orbax saves and restores it like any pytree; the
+restored run continues exactly.
+"""),
+    code("""
+import orbax.checkpoint as ocp
+
+params, state, _ = train_regression(acerjax.fixed_point(), jax.random.key(3))
+path = pathlib.Path("fixed_point_ckpt").resolve()
+checkpointer = ocp.StandardCheckpointer()
+checkpointer.save(path / "opt_state", state, force=True)
+checkpointer.wait_until_finished()
+restored = checkpointer.restore(path / "opt_state", state)
+same = jax.tree.map(lambda a, b: bool(jnp.array_equal(a, b)), state, restored)
+print(type(restored).__name__, "restored bit for bit:", all(jax.tree.leaves(same)))
+print("restored β =", float(restored.step_size))
+"""),
+]
+
+# ---------------------------------------------------------------------------
+SWEEPS = [
+    md("""
+# Sweeps: seeds × constant step-sizes × fixed point, checkpointed and resumed
+
+`acerjax.experiment.run_sweep` runs a `SweepSpec` — the fixed-point setting
+and a grid of constant step-sizes, `seeds` runs each — as one vmapped batch of
+learners advanced by jitted chunks. After every chunk the whole carry is
+checkpointed (orbax, atomically) and the finished episodes are appended to
+`<out>/<name>_curves.csv`; calling it again resumes from the last checkpoint.
+
+The last section loads the half-cheetah results from `docs/results/`, when
+they exist, and draws the paper-style figures.
+"""),
+    code(INSTALL),
+    code(SIZE),
+    code("""
+import pathlib
+
+import numpy as np
+from IPython.display import Image, display
+
+import acerjax
+from acerjax.acer import LinearRamp
+from acerjax.analysis import learning_curves, plot_sweep, read_curves_csv
+from acerjax.experiment.sweep import SweepSpec, run_sweep
+
+OUT = pathlib.Path("sweep_out")
+config = acerjax.octopus_preset(
+    comp_steps=5 if SMALL else 100,
+    buffer_size=2_000 if SMALL else 10_000,
+    intensity=LinearRamp(min_capacity=100 if SMALL else 1_000),
+    max_episodes=100 if SMALL else 400,
+)
+CHUNK = 250 if SMALL else 5_000
+
+
+def spec(env_steps):
+    return SweepSpec(
+        name="octopus",
+        config=config,
+        constants=(1e-2,) if SMALL else (1e-1, 1e-2, 1e-3, 1e-4),
+        include_fixed_point=True,
+        seeds=2 if SMALL else 10,
+        episodes=20 if SMALL else 240,
+        env_steps=env_steps,
+        chunk_steps=CHUNK,
+    )
+"""),
+    md("""
+## A first, short run
+
+This call stops after `env_steps` steps — before the learners finish their
+episodes — as an interrupted run would.
+"""),
+    code("""
+first = run_sweep(spec(env_steps=2 * CHUNK), OUT, progress=False)
+print("settings:", sorted(set(first.names)), "| learners:", len(first.names))
+print("chunks run:", first.chunks_run, "| resumed from:", first.resumed_from)
+checkpoints = OUT / "checkpoints" / "octopus"
+print("checkpoints:", sorted(p.name for p in checkpoints.iterdir()))
+"""),
+    md("""
+## Resume with a larger budget
+
+The checkpoint records the sweep's fingerprint (settings, seeds, episodes,
+chunk size, learner config); a spec with another fingerprint is refused. The
+step budget `env_steps` is not part of it, so the same sweep with a larger
+budget restores the last checkpoint and runs only the new chunks. The CSV
+holds each episode once.
+"""),
+    code("""
+second = run_sweep(spec(env_steps=4 * CHUNK), OUT, progress=False)
+print("chunks run:", second.chunks_run, "| resumed from chunk:", second.resumed_from)
+rows = read_curves_csv(second.csv_path)
+keys = [(r["setting"], r["seed"], r["episode"]) for r in rows]
+print(len(rows), "episode rows, duplicates:", len(keys) - len(set(keys)))
+curves = learning_curves(rows)
+for name, c in curves.items():
+    print(f"{name:12s} {len(c.episode)} episodes by all seeds, "
+          f"last actor β (geometric mean) {c.actor_step_size[-1]:.3g}")
+for path in second.figures:
+    print(path.name)
+display(Image(filename=str(second.figures[0])))
+"""),
+    md("""
+## Half-cheetah results (paper Figs. 11–13)
+
+`experiments/cheetah.py --size paper --out docs/results` writes
+`docs/results/cheetah_curves.csv`. The cell below draws the paper-style
+figures from it if it is there; it does not make up a curve when it is not.
+"""),
+    code("""
+results = pathlib.Path(acerjax.__file__).resolve().parents[1] / "docs" / "results"
+cheetah_csv = results / "cheetah_curves.csv"
+if cheetah_csv.exists():
+    cheetah = learning_curves(read_curves_csv(cheetah_csv), smooth=10)
+    figures = plot_sweep(cheetah, "cheetah_figures", prefix="cheetah",
+                         with_success=False)
+    for path in figures:
+        display(Image(filename=str(path)))
+else:
+    print(f"{cheetah_csv} does not exist yet: the full half-cheetah run has not "
+          "been made, so there is nothing to plot here.")
+"""),
+]
+
+NOTEBOOKS = {
+    "quickstart.ipynb": QUICKSTART,
+    "fixed_point_optax.ipynb": OPTAX,
+    "sweeps.ipynb": SWEEPS,
+}
+
+
+def build(name: str) -> nbformat.NotebookNode:
+    """The notebook ``name`` (outputs stripped)."""
+    nb = nbformat.v4.new_notebook()
+    nb.metadata = {
+        "kernelspec": {"name": "python3", "display_name": "Python 3"},
+        "language_info": {"name": "python"},
+    }
+    nb.cells = NOTEBOOKS[name]
+    for i, cell in enumerate(nb.cells):
+        cell.id = f"{pathlib.Path(name).stem}-{i}"  # stable ids: stable diffs
+    return nb
+
+
+def main() -> None:
+    for name in NOTEBOOKS:
+        nbformat.write(build(name), HERE / name)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,130 @@
+"""The notebooks run top to bottom (small sizes) and are what _build.py writes.
+
+Each notebook is executed with ``nbclient`` in a fresh temporary working
+directory with ``ACERJAX_NOTEBOOK_TEST=1`` (the notebooks' ``SMALL`` sizes);
+the kernel inherits this process's environment, JAX compilation cache
+included, so a second run skips most compiles.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import pathlib
+
+import jax
+import nbformat
+from PIL import Image
+
+NOTEBOOKS = pathlib.Path(__file__).resolve().parents[1] / "notebooks"
+
+
+def _build_module():
+    spec = importlib.util.spec_from_file_location("_build", NOTEBOOKS / "_build.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _execute(name: str, workdir: pathlib.Path, monkeypatch) -> nbformat.NotebookNode:
+    from nbclient import NotebookClient
+
+    monkeypatch.setenv("ACERJAX_NOTEBOOK_TEST", "1")
+    monkeypatch.setenv("JAX_PLATFORMS", "cpu")
+    cache = jax.config.jax_compilation_cache_dir
+    if cache:
+        monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(cache))
+    nb = nbformat.read(NOTEBOOKS / name, as_version=4)
+    NotebookClient(
+        nb,
+        # jupyter_client starts a spec whose argv[0] is "python" with
+        # sys.executable, i.e. this interpreter and its packages.
+        kernel_name="python3",
+        timeout=600,
+        resources={"metadata": {"path": str(workdir)}},
+    ).execute()
+    return nb
+
+
+def _stdout(nb: nbformat.NotebookNode) -> str:
+    return "".join(
+        out.get("text", "")
+        for cell in nb.cells
+        if cell.cell_type == "code"
+        for out in cell.get("outputs", [])
+        if out.get("output_type") == "stream" and out.get("name") == "stdout"
+    )
+
+
+def _has_image(nb: nbformat.NotebookNode, mime: str) -> bool:
+    return any(
+        mime in out.get("data", {})
+        for cell in nb.cells
+        if cell.cell_type == "code"
+        for out in cell.get("outputs", [])
+    )
+
+
+def test_committed_notebooks_are_the_generated_ones_without_outputs():
+    build = _build_module()
+    for name in build.NOTEBOOKS:
+        committed = nbformat.read(NOTEBOOKS / name, as_version=4)
+        assert committed == build.build(name), (
+            f"rerun python notebooks/_build.py ({name})"
+        )
+        for cell in committed.cells:
+            if cell.cell_type == "code":
+                assert not cell.outputs and cell.execution_count is None, name
+
+
+def test_notebooks_open_with_an_install_cell_then_only_import_acerjax():
+    build = _build_module()
+    for name in build.NOTEBOOKS:
+        nb = nbformat.read(NOTEBOOKS / name, as_version=4)
+        first_code = next(c for c in nb.cells if c.cell_type == "code")
+        assert 'find_spec("acerjax") is None' in first_code.source, name
+        assert "pip" in first_code.source, name
+
+
+def test_quickstart(tmp_path, monkeypatch):
+    nb = _execute("quickstart.ipynb", tmp_path, monkeypatch)
+    out = _stdout(nb)
+    gif = tmp_path / "quickstart_arm.gif"
+    with Image.open(gif) as image:
+        assert image.format == "GIF" and image.n_frames > 1
+    assert (tmp_path / "quickstart_curves.png").stat().st_size > 0
+    assert _has_image(nb, "image/png") and _has_image(nb, "image/gif")
+    # Ten seeds, each started at β₀ = 1 and halved on instability at least once
+    # within the small budget (printed by the step-size cell).
+    assert out.count("seed ") >= 10
+    max_beta = float(out.split("max step-size:")[1].split()[0])
+    assert 0.0 < max_beta < 1.0
+
+
+def test_fixed_point_optax(tmp_path, monkeypatch):
+    nb = _execute("fixed_point_optax.ipynb", tmp_path, monkeypatch)
+    out = _stdout(nb)
+    beta = float(out.split("fixed-point β =")[1].split()[0])
+    assert 0.0 < beta < 1.0  # halved from β₀ = 1 for this problem
+    assert "test accuracy" in out
+    assert "FixedPointState restored bit for bit: True" in out
+    assert (tmp_path / "fixed_point_ckpt" / "opt_state").is_dir()
+    assert _has_image(nb, "image/png")
+
+
+def test_sweeps(tmp_path, monkeypatch):
+    nb = _execute("sweeps.ipynb", tmp_path, monkeypatch)
+    out = _stdout(nb)
+    assert "chunks run: 2 | resumed from: None" in out
+    # The second call restored chunk 1 (the first run's last) and ran 2 more.
+    assert "chunks run: 2 | resumed from chunk: 1" in out
+    assert "duplicates: 0" in out
+    csv = tmp_path / "sweep_out" / "octopus_curves.csv"
+    assert csv.read_text().startswith("chunk,setting,seed,episode")
+    assert (tmp_path / "sweep_out" / "figures" / "octopus_return.png").exists()
+    results = NOTEBOOKS.parent / "docs" / "results" / "cheetah_curves.csv"
+    if results.exists():
+        assert (tmp_path / "cheetah_figures").is_dir()
+    else:
+        assert "does not exist yet" in out
+    assert os.environ.get("ACERJAX_NOTEBOOK_TEST") == "1"
