@@ -4,7 +4,7 @@ All learners (settings × seeds) are one vmapped program over a batched MJX
 half-cheetah (1000-step episodes, truncated); the run is split into
 checkpointed chunks and resumes when rerun with the same flags.
 
-    python experiments/cheetah.py          # small default (~6 min on 2 CPU cores)
+    python experiments/cheetah.py          # small default (5–10 min, 2 CPU cores)
     python experiments/cheetah.py --size paper --out docs/results  # 10⁶ steps
 
 The solver default (iterations=4, ls_iterations=8) follows
