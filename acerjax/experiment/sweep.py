@@ -232,9 +232,14 @@ def run_sweep(
     def place(carry):
         return shard_learners(carry, mesh)
 
+    host_copy: dict = {}
+
     def real(metrics):
-        # One host transfer, then the padded copies are dropped.
-        return unpad(jax.device_get(metrics), num)
+        # One host transfer per chunk, shared by the CSV, the progress bar
+        # and the stop test; then the padded copies are dropped.
+        if host_copy.get("of") is not metrics:
+            host_copy.update(of=metrics, real=unpad(jax.device_get(metrics), num))
+        return host_copy["real"]
 
     log = CsvLogger(out / f"{spec.name}_curves.csv", CURVE_COLUMNS)
 
