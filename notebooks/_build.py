@@ -509,6 +509,33 @@ for path in second.figures:
 display(Image(filename=str(second.figures[0])))
 """),
     md("""
+## Octopus arm at paper size (paper Figs. 5–9)
+
+`docs/results/octopus_curves.csv` is the full sweep: 10 seeds × (fixed point,
+β = 10⁻¹…10⁻⁴), 240 episodes, run on an H100 with `scripts/gpu_octopus_sweep.sh`
+(`docs/RESULTS.md` has the device, date and wall-clock). The cell below
+checks the paper's central claim stage by stage: for each block of 60
+episodes, the fixed point's mean return against every constant, with the
+spread across the 10 runs.
+"""),
+    code("""
+from acerjax.analysis.claims import (
+    compare_to_constants, diverged_settings, equal_stages, stage_stats)
+
+results = pathlib.Path(acerjax.__file__).resolve().parents[1] / "docs" / "results"
+octopus_rows = read_curves_csv(results / "octopus_curves.csv")
+diverged = diverged_settings(results / "octopus_summary.json")
+stats = stage_stats(octopus_rows, equal_stages(240, 4))
+for c in compare_to_constants(stats, diverged=diverged):
+    print(f"fixed point vs {c.constant:12s} episodes {c.start:3d}-{c.stop - 1:3d}: "
+          f"{c.verdict:8s} (Δ return {c.advantage:7.1f}, z {c.z:5.1f})")
+octopus = learning_curves(octopus_rows, smooth=10)
+paths = plot_sweep(octopus, "octopus_paper_figures", prefix="octopus",
+                   diverged=diverged)
+for path in paths[:2]:
+    display(Image(filename=str(path)))
+"""),
+    md("""
 ## Half-cheetah results (paper Figs. 11–13)
 
 `experiments/cheetah.py --size paper --out docs/results` writes
@@ -522,7 +549,6 @@ paper's Figs. 11–13 (they span 10³ episodes), so read these curves as a
 check of the pipeline, not of the paper's claims.
 """),
     code("""
-results = pathlib.Path(acerjax.__file__).resolve().parents[1] / "docs" / "results"
 candidates = [
     (results / "cheetah_curves.csv", "full GPU run"),
     (results / "small_cpu" / "cheetah_curves.csv", "small CPU run, 2 seeds × 20 episodes"),

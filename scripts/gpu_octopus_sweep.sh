@@ -5,6 +5,8 @@
 # device between calls), then copies the CSV/summary so far to $OUT. Rerun
 # the same call to go on. Usage on the device (no brax needed):
 #   bash scripts/gpu_octopus_sweep.sh [BUDGET_SECONDS] [extra octopus.py flags]
+# With XLA_FLAGS unset it uses runs/best_xla_flags (gpu_replay_flags.sh) if
+# present, and falls back to XLA's defaults if the run fails under them.
 set -u
 export PYTHONPATH=$PWD PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}
@@ -13,9 +15,23 @@ shift || true
 run=runs/octopus-paper
 mkdir -p "$OUT" "$run"
 start=$(date +%s)
-timeout "$budget" python experiments/octopus.py --size paper --out "$run" \
-  --ckpt-dir "$run/ckpt" "$@" 2>&1 | tr '\r' '\n' | grep -v "^\s*$" | tail -n 40
-echo "rc=${PIPESTATUS[0]} wall=$(( $(date +%s) - start ))s"
+sweep() {  # sweep SECONDS: run or resume, return the script's exit status
+  timeout "$1" python experiments/octopus.py --size paper --out "$run" \
+    --ckpt-dir "$run/ckpt" "${args[@]}" 2>&1 | tr '\r' '\n' | grep -v "^\s*$" | tail -n 40
+  return "${PIPESTATUS[0]}"
+}
+args=("$@")
+if [ -z "${XLA_FLAGS+x}" ] && [ -s runs/best_xla_flags ]; then
+  export XLA_FLAGS="$(cat runs/best_xla_flags)"
+fi
+echo "XLA_FLAGS='${XLA_FLAGS:-}'"
+sweep "$budget"; rc=$?
+left=$(( budget - ($(date +%s) - start) ))
+if [ "$rc" -ne 0 ] && [ "$rc" -ne 124 ] && [ -n "${XLA_FLAGS:-}" ] && [ "$left" -gt 60 ]; then
+  echo "failed under XLA_FLAGS (rc=$rc); again with XLA's defaults"
+  unset XLA_FLAGS; sweep "$left"; rc=$?
+fi
+echo "rc=$rc wall=$(( $(date +%s) - start ))s"
 ls "$run/ckpt" 2>/dev/null | tail -n 3
 cp "$run"/*.csv "$run"/*.json "$OUT"/ 2>/dev/null
 ls -la "$OUT"

@@ -122,6 +122,12 @@ def test_sweeps(tmp_path, monkeypatch):
     csv = tmp_path / "sweep_out" / "octopus_curves.csv"
     assert csv.read_text().startswith("chunk,setting,seed,episode")
     assert (tmp_path / "sweep_out" / "figures" / "octopus_return.png").exists()
+    # The octopus paper-size section reads the committed full sweep and
+    # prints one verdict per constant and stage (4 constants × 4 stages).
+    verdicts = [line for line in out.splitlines() if line.startswith("fixed point vs")]
+    assert len(verdicts) == 16
+    assert sum("diverged" in v for v in verdicts) == 4  # β = 10⁻¹, every stage
+    assert (tmp_path / "octopus_paper_figures" / "octopus_efficiency.png").exists()
     # The half-cheetah section plots the full run if present, else the small
     # CPU run that the repository holds, and says which.
     results = NOTEBOOKS.parent / "docs" / "results"

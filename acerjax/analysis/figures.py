@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pathlib
+from collections.abc import Collection
 
 # Figure objects, not pyplot: no global backend is chosen or changed, so the
 # library works the same in scripts, under CI and inline in a notebook.
@@ -47,6 +48,7 @@ def plot_sweep(
     prefix: str,
     x_label: str = "episode",
     with_success: bool = True,
+    diverged: Collection[str] = (),
 ) -> list[pathlib.Path]:
     """Writes the paper's figures for one sweep as PNG files.
 
@@ -56,6 +58,9 @@ def plot_sweep(
       prefix: file-name prefix, e.g. ``"octopus"``.
       x_label: label of the x axis.
       with_success: draw the efficiency figure (octopus; the cheetah has no goal).
+      diverged: settings whose every run became non-finite and was frozen
+        (fault isolation): listed in the legends as "(all runs diverged)"
+        with no curve, rather than drawn from the few episodes they finished.
 
     Returns:
       The paths written: ``{prefix}_return``, ``_efficiency``, ``_duration``,
@@ -63,15 +68,21 @@ def plot_sweep(
     """
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    ordered = _sorted(curves)
+    ordered = [c for c in _sorted(curves) if c.setting not in diverged]
     paths = []
+
+    def legend(ax):
+        for name in diverged:
+            label = name.replace("const_", "β = ") + " (all runs diverged)"
+            ax.plot([], [], ls=":", color="grey", label=label)
+        ax.legend(fontsize=8)
 
     fig = Figure(figsize=(6, 4))
     ax = fig.subplots()
     for c in ordered:
         ax.plot(c.episode, c.return_mean, **_style(c))
     ax.set(xlabel=x_label, ylabel="average reward (episode return)")
-    ax.legend(fontsize=8)
+    legend(ax)
     paths.append(_save(fig, out, f"{prefix}_return"))
 
     if with_success:
@@ -81,7 +92,7 @@ def plot_sweep(
             ax.plot(c.episode, c.success, **_style(c))
         ax.set(xlabel=x_label, ylabel="efficiency (ratio of runs reaching the goal)")
         ax.set_ylim(-0.02, 1.02)
-        ax.legend(fontsize=8)
+        legend(ax)
         paths.append(_save(fig, out, f"{prefix}_efficiency"))
 
     fig = Figure(figsize=(6, 4))
@@ -89,7 +100,7 @@ def plot_sweep(
     for c in ordered:
         ax.plot(c.episode, c.length_mean, **_style(c))
     ax.set(xlabel=x_label, ylabel="duration [steps]")
-    ax.legend(fontsize=8)
+    legend(ax)
     paths.append(_save(fig, out, f"{prefix}_duration"))
 
     if _FIXED_POINT in curves:

@@ -206,6 +206,19 @@ def _learner_stats(metrics):
     }
 
 
+def all_faulted(names: Sequence[str], fault: np.ndarray) -> list[str]:
+    """Settings every learner of which was frozen by fault isolation.
+
+    Args:
+      names: ``[B]`` setting name of each learner.
+      fault: ``[B]`` bool, the learner's fault flag.
+    """
+    by_setting: dict[str, list[bool]] = {}
+    for name, f in zip(names, np.asarray(fault), strict=True):
+        by_setting.setdefault(name, []).append(bool(f))
+    return [name for name, flags in by_setting.items() if all(flags)]
+
+
 def process_curves_paths(out_dir: str | pathlib.Path, name: str) -> list[pathlib.Path]:
     """The per-process logs ``{name}_curves.p{k}.csv`` in ``out_dir``, by ``k``."""
     found = {}
@@ -428,18 +441,22 @@ def run_sweep(
         if processes > 1:
             merge_process_curves(out, spec.name, processes)
         curves = learning_curves(read_curves_csv(csv_path), smooth=smooth)
+        s = v["stats"]
         figures = plot_sweep(
             curves,
             out / "figures",
             prefix=spec.name,
             with_success=spec.episodes is not None,
+            diverged=all_faulted(names, s["fault"]),
         )
-        s = v["stats"]
         summary = {
             "settings": sorted(set(names), key=names.index),
             "learners": num,
             "env_steps_per_learner": int(np.max(s["env_steps"])),
-            "episodes_min": int(np.min(s["count"])),
+            # Over the learners that ran on (a frozen learner stops counting).
+            "episodes_min": int(s["count"][~s["fault"]].min())
+            if not np.all(s["fault"])
+            else 0,
             "faulted_learners": [
                 n for n, f in zip(names, s["fault"], strict=True) if f
             ],

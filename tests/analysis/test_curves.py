@@ -74,3 +74,31 @@ def test_csv_round_trip_and_figures(tmp_path):
     assert len(paths) == 6
     for p in paths:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 5000
+
+
+def test_diverged_settings_get_a_legend_entry_and_no_curve(tmp_path, monkeypatch):
+    import acerjax.analysis.figures as figures
+
+    saved = {}
+    real_save = figures._save
+
+    def capture(fig, out_dir, name):
+        saved[name] = fig
+        return real_save(fig, out_dir, name)
+
+    monkeypatch.setattr(figures, "_save", capture)
+    curves = learning_curves(_rows())
+    plot_sweep(curves, tmp_path / "fig", prefix="octopus", diverged=["const_1e-02"])
+    ax = saved["octopus_return"].axes[0]
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels == ["fixed point", "β = 1e-02 (all runs diverged)"]
+    drawn = [line for line in ax.get_lines() if len(line.get_xdata())]
+    assert len(drawn) == 1  # only the fixed point has a curve
+
+
+def test_all_faulted_lists_settings_whose_every_learner_froze():
+    from acerjax.experiment.sweep import all_faulted
+
+    names = ["fixed_point", "fixed_point", "const_1e-01", "const_1e-01"]
+    assert all_faulted(names, np.array([True, False, True, True])) == ["const_1e-01"]
+    assert all_faulted(names, np.zeros(4, bool)) == []
