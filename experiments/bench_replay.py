@@ -49,6 +49,7 @@ from acerjax.acer import (
     make_replay_step,
     replay_bits,
 )
+from acerjax.acer.carry_packing import scan_with_packed_scalars
 from acerjax.envs.base import BoxActions, DiscreteActions
 from acerjax.profiling import kernel_summary, loop_body_kernels
 
@@ -101,21 +102,35 @@ def _filled_buffer(sizes: Sizes, policy, key: jax.Array, count: int):
 
 @dataclasses.dataclass(frozen=True)
 class Variant:
-    """A replay-step build: parameter layout and gradient path (see AcerConfig)."""
+    """A replay-step build: parameter layout, gradient path, carry packing.
+
+    ``(flat|tree)/(sample|window)[/unpacked]``; the learner's build is
+    ``flat/sample`` (its replay loop carries the fixed-point scalars packed,
+    :mod:`acerjax.acer.carry_packing`); ``/unpacked`` carries them as
+    separate leaves, as sessions 1–2 did.
+    """
 
     flat_params: bool
     gradient_from: str
+    packed: bool = True
 
     @property
     def name(self) -> str:
-        return f"{'flat' if self.flat_params else 'tree'}/{self.gradient_from}"
+        layout = "flat" if self.flat_params else "tree"
+        return f"{layout}/{self.gradient_from}" + ("" if self.packed else "/unpacked")
 
     @classmethod
     def parse(cls, text: str) -> Variant:
-        layout, _, gradient_from = text.partition("/")
-        if layout not in ("flat", "tree") or gradient_from not in ("sample", "window"):
-            raise ValueError(f"variant must be (flat|tree)/(sample|window): {text!r}")
-        return cls(layout == "flat", gradient_from)
+        layout, gradient_from, *rest = text.split("/")
+        if (
+            layout not in ("flat", "tree")
+            or gradient_from not in ("sample", "window")
+            or rest not in ([], ["unpacked"])
+        ):
+            raise ValueError(
+                f"variant must be (flat|tree)/(sample|window)[/unpacked]: {text!r}"
+            )
+        return cls(layout == "flat", gradient_from, packed=not rest)
 
 
 def make_benchmarks(sizes: Sizes, num_steps: int, variant: Variant, unroll: int = 1):
@@ -150,10 +165,13 @@ def make_benchmarks(sizes: Sizes, num_steps: int, variant: Variant, unroll: int 
 
         def replay_body(agent, j):
             agent, _ = replay_step(agent, buffer, bits[j], jnp.bool_(True), hp)
-            return agent, None
+            return agent
 
+        steps = jnp.arange(num_steps)
+        if variant.packed:  # as the learner's replay loop
+            return scan_with_packed_scalars(replay_body, agent, steps, unroll=unroll)
         agent, _ = jax.lax.scan(
-            replay_body, agent, jnp.arange(num_steps), unroll=unroll
+            lambda a, j: (replay_body(a, j), None), agent, steps, unroll=unroll
         )
         return agent
 
@@ -228,8 +246,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument(
         "--variants",
-        default="tree/sample,flat/sample",
-        help="comma-separated (flat|tree)/(sample|window) replay-step builds",
+        default="flat/sample/unpacked,flat/sample",
+        help="comma-separated (flat|tree)/(sample|window)[/unpacked] builds",
     )
     parser.add_argument("--unroll", type=int, default=1, help="scan unroll (both)")
     parser.add_argument("--json", default=None, help="write the results here")

@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from acerjax.acer.carry_packing import scan_with_packed_scalars
 from acerjax.acer.config import (
     AcerConfig,
     AcerHParams,
@@ -325,13 +326,15 @@ class Learner:
         def replay_body(agent, xs):
             j, bits = xs
             agent, _ = self.replay_step(agent, buffer, bits, j < num_replays, hparams)
-            return agent, None
+            return agent
 
         steps = jnp.arange(comp_steps, dtype=jnp.int32)
-        agent, _ = jax.lax.scan(
+        # The fixed-point scalars travel between replay steps as one vector:
+        # one loop buffer instead of ~20, so XLA needs no copy kernels for
+        # them (bit-identical; acerjax.acer.carry_packing).
+        return scan_with_packed_scalars(
             replay_body, agent, (steps, replay_bits(key, comp_steps))
         )
-        return agent
 
     def _record(self, state, agent, hparams, reward, done, info):
         """Accumulate the episode; on its end write row ``count`` of the table."""
