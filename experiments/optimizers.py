@@ -9,7 +9,13 @@ cheetah``) with its actor and critic step rule replaced by, in turn:
 * prodigy, dog, mechanize(sgd), schedule-free SGD and AdamW at optax's
   default learning rates (one setting each).
 
-Each family is one vmapped program over settings × seeds. Octopus learners
+Each family is one vmapped program over settings × seeds; with ``--programs
+mixed`` (the default on a GPU) all optax settings (the Adam grid and the five
+learning-rate-free methods) are one program too (``OptaxMixtureRule``: each
+learner computes every method's update and applies its own, which a
+launch-bound GPU runs in about the time of one method). Each program runs in
+checkpointed chunks (``--ckpt-dir``; rerunning the same command resumes), so a
+run longer than one device call continues in the next. Octopus learners
 run until every (non-frozen) learner finished ``--episodes`` episodes;
 half-cheetah learners run ``--env-steps`` steps (1000-step episodes). Per
 setting: final return (mean of the last 10 % of the episodes), area under the
@@ -19,6 +25,8 @@ of hyperparameter values the method's family needed (its grid size).
     python experiments/optimizers.py                      # octopus, small (CPU)
     python experiments/optimizers.py --size paper         # 10 seeds, full grids
     python experiments/optimizers.py --env cheetah --env-steps 20000
+    python experiments/optimizers.py --size paper --programs mixed \
+        --ckpt-dir runs/opt-ckpt --out runs/opt     # rerun to resume
 
 Writes ``summary.csv``, ``summary.md``, ``curves.csv`` (one row per learner
 and episode) and ``returns.png`` (mean return of each method's best setting,
@@ -44,12 +52,14 @@ from acerjax.acer import (
     OPTAX_METHODS,
     FixedPointRule,
     LinearRamp,
+    OptaxMixtureRule,
     OptaxRule,
     StepRule,
     make_learner,
     octopus_preset,
     stack_hparams,
 )
+from acerjax.experiment.runner import run_chunks
 
 SIZES = {
     "small": dict(
@@ -90,6 +100,7 @@ class Setting:
     label: str  # e.g. "adam lr=1e-03"
     use_fixed_point: bool
     learning_rate: float  # actor = critic; unused by the fixed point
+    rule_index: int = 0  # the method's index in an OptaxMixtureRule
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,8 +112,12 @@ class Family:
     settings: tuple[Setting, ...]
 
 
-def families(sgd_grid, adam_grid) -> list[Family]:
-    """The compared methods, grouped by program."""
+def families(sgd_grid, adam_grid, *, mixed: bool = False) -> list[Family]:
+    """The compared methods, grouped by program.
+
+    ``mixed``: the optax settings (Adam grid, learning-rate-free methods) form
+    one program with an ``OptaxMixtureRule``, instead of one per method.
+    """
     paper = [Setting("fixed_point", "fixed point", True, 1e-3)] + [
         Setting("sgd", f"sgd lr={lr:.0e}", False, lr) for lr in sgd_grid
     ]
@@ -121,7 +136,16 @@ def families(sgd_grid, adam_grid) -> list[Family]:
                 name, OptaxRule(name), (Setting(name, f"{name} (default)", False, lr),)
             )
         )
-    return out
+    if not mixed:
+        return out
+    optax_families = out[1:]
+    names = tuple(f.rule.name for f in optax_families)
+    settings = tuple(
+        dataclasses.replace(st, rule_index=names.index(f.rule.name))
+        for f in optax_families
+        for st in f.settings
+    )
+    return [out[0], Family("optax", OptaxMixtureRule(names), settings)]
 
 
 def grid_size(method: str, fams: list[Family]) -> int:
@@ -166,6 +190,7 @@ def run_family(config, family, seeds, args, log):
             use_fixed_point=s.use_fixed_point,
             actor_step_size=s.learning_rate,
             critic_step_size=s.learning_rate,
+            rule_index=s.rule_index,
         )
         for s in family.settings
         for _ in range(seeds)
@@ -177,41 +202,69 @@ def run_family(config, family, seeds, args, log):
     keys = jax.numpy.stack(
         [jax.random.fold_in(base, k) for _ in family.settings for k in range(seeds)]
     )
-    start = time.perf_counter()
-    state = learner.jit_batched_init()(keys, hparams)
-    run = learner.jit_batched_run(args.chunk_steps)
     if args.env == "octopus":
         max_steps = args.episodes * 500
         need = args.episodes
     else:
         max_steps = args.env_steps
         need = args.env_steps // 1000
-    steps, first_chunk = 0, None
-    while True:
-        state, metrics = run(state, hparams)
-        steps += args.chunk_steps
-        if first_chunk is None:  # compilation included
-            first_chunk = time.perf_counter() - start
+    init = learner.jit_batched_init()
+    run = learner.jit_batched_run(args.chunk_steps)
+    start = time.perf_counter()
+    chunk_times = []
+
+    def done(metrics):
+        count = np.asarray(metrics["episode/count"])
+        live = ~np.asarray(metrics["fault/flag"])
+        return args.env == "octopus" and bool(np.all(count[live] >= need))
+
+    def on_chunk(c, state, metrics):
+        chunk_times.append(time.perf_counter() - start)
         count = np.asarray(metrics["episode/count"])
         fault = np.asarray(metrics["fault/flag"])
         live = ~fault
-        done = steps >= max_steps or (
-            args.env == "octopus" and bool(np.all(count[live] >= need))
-        )
         log(
-            f"  {family.name}: {steps} steps, {time.perf_counter() - start:.0f} s,"
-            f" episodes min {int(count[live].min()) if live.any() else 0},"
-            f" frozen {int(fault.sum())}"
+            f"  {family.name}: chunk {c}, {(c + 1) * args.chunk_steps} steps,"
+            f" {chunk_times[-1]:.0f} s, episodes min"
+            f" {int(count[live].min()) if live.any() else 0}, frozen {int(fault.sum())}"
         )
-        if done:
-            break
+
+    result = run_chunks(
+        lambda state: run(state, hparams),
+        lambda: init(keys, hparams),
+        total_chunks=math.ceil(max_steps / args.chunk_steps),
+        ckpt_dir=pathlib.Path(args.ckpt_dir) / f"{args.env}-{family.name}",
+        config=dict(
+            env=type(config.env).__name__,
+            # The learner's static fields, as the sweeps fingerprint them.
+            config={
+                f.name: repr(getattr(config, f.name))
+                for f in dataclasses.fields(config)
+                if f.name not in ("env", "num_env_steps")
+            },
+            family=family,
+            seeds=seeds,
+            seed=args.seed,
+            chunk_steps=args.chunk_steps,
+            budget=(need, max_steps),
+        ),
+        on_chunk=on_chunk,
+        stop_when=done,
+    )
+    metrics = result.metrics
+    first_chunk = chunk_times[0] if chunk_times else math.nan
+    count = np.asarray(metrics["episode/count"])
+    fault = np.asarray(metrics["fault/flag"])
     seconds = time.perf_counter() - start
     ret = np.asarray(metrics["episode/return"], np.float64)[:, :need]
     idx = np.arange(need)[None, :]
     ret = np.where(idx < count[:, None], ret, np.nan)
     shape = (len(family.settings), seeds)
     timing = dict(
-        family_seconds=round(seconds, 1), first_chunk_seconds=round(first_chunk, 1)
+        family_seconds=round(seconds, 1),
+        first_chunk_seconds=round(first_chunk, 1),
+        chunks_run=result.chunks_run,
+        resumed_from=result.resumed_from,
     )
     return ret.reshape(shape + (need,)), fault.reshape(shape), timing
 
@@ -252,7 +305,17 @@ def main(argv=None):
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", help="output folder (default runs/optimizers-ENV-SIZE)")
+    p.add_argument(
+        "--programs",
+        choices=("mixed", "separate"),
+        help="optax settings in one program (mixed) or one per method; default:"
+        " mixed on a GPU (launch-bound: the mixture is almost free), separate on"
+        " a CPU (compute-bound: every learner would pay for every method)",
+    )
+    p.add_argument("--ckpt-dir", help="checkpoints (default OUT/ckpt); rerun resumes")
     args = p.parse_args(argv)
+    if args.programs is None:
+        args.programs = "mixed" if jax.default_backend() == "gpu" else "separate"
     size = SIZES[args.size]
     args.seeds = args.seeds or size["seeds"]
     args.episodes = args.episodes or size["episodes"]
@@ -260,12 +323,13 @@ def main(argv=None):
     args.chunk_steps = args.chunk_steps or size["chunk_steps"]
     out = pathlib.Path(args.out or f"runs/optimizers-{args.env}-{args.size}")
     out.mkdir(parents=True, exist_ok=True)
+    args.ckpt_dir = args.ckpt_dir or str(out / "ckpt")
 
     def log(msg):
         print(msg, flush=True)
 
     config = build_config(args, size)
-    fams = families(size["sgd"], size["adam"])
+    fams = families(size["sgd"], size["adam"], mixed=args.programs == "mixed")
     if args.methods:
         fams = [f for f in fams if f.name in args.methods]
     log(

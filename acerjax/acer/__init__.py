@@ -54,6 +54,7 @@ from acerjax.acer.step_rules import (
     OPTAX_METHODS,
     FixedPointRule,
     OptaxMethod,
+    OptaxMixtureRule,
     OptaxRule,
     StepRule,
 )
@@ -84,6 +85,7 @@ __all__ = [
     "LearnerState",
     "LinearRamp",
     "OptaxMethod",
+    "OptaxMixtureRule",
     "OptaxRule",
     "PolicyParams",
     "ReplayBuffer",

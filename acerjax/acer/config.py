@@ -138,6 +138,10 @@ class AcerHParams:
       sigma: σ of the Gaussian actor N(μ, σ²I).
       penalty_coef: c of the penalty l(s, θ) = c Σ max{0, |μᵢ| − bound}².
       penalty_bound: the bound of that penalty.
+      rule_index: which method of an
+        :class:`~acerjax.acer.step_rules.OptaxMixtureRule` this learner uses
+        (an integer ≥ 0, stored as float32 like every leaf; other rules
+        ignore it).
     """
 
     gamma: Any = 0.98
@@ -157,6 +161,7 @@ class AcerHParams:
     sigma: Any = 5.0 / 30.0
     penalty_coef: Any = 1.0
     penalty_bound: Any = 20.0
+    rule_index: Any = 0
 
     def policy_params(self) -> PolicyParams:
         """The subset of leaves the policies read."""
@@ -301,6 +306,7 @@ _LEAF_RANGES = {
     "sigma": (0.0, None, False, False),
     "penalty_coef": (0.0, None, True, False),
     "penalty_bound": (0.0, None, True, False),
+    "rule_index": (0.0, None, True, False),
 }
 
 
@@ -357,6 +363,15 @@ def validate_hparams(config: AcerConfig, hparams: AcerHParams) -> None:
             lb = ("[" if lo_inc else "(") + f"{lo}"
             ub = f"{hi if hi is not None else 'inf'}" + ("]" if hi_inc else ")")
             raise ValueError(f"{f.name} must lie in {lb}, {ub}, got {value}")
+    index = np.asarray(hparams.rule_index, np.float64)
+    if np.any(index != np.round(index)):
+        raise ValueError(f"rule_index must be an integer, got {hparams.rule_index}")
+    methods = getattr(getattr(config, "step_rule", None), "names", None)
+    if methods is not None and np.any(index >= len(methods)):
+        raise ValueError(
+            f"rule_index must be < {len(methods)} (the step rule's methods"
+            f" {tuple(methods)}), got {hparams.rule_index}"
+        )
     if len(shapes) > 1:
         raise ValueError(f"hparams leaves have different shapes: {sorted(shapes)}")
     rho_max = float(np.max(np.asarray(hparams.rho, np.float64)))

@@ -19,6 +19,11 @@ learner's *step rule*, a static frozen dataclass chosen by
   with the learner's ``actor_step_size`` / ``critic_step_size`` leaf as its
   learning rate, so a learning-rate grid is one vmapped program. It has no
   anchor: the replay step evaluates the networks at θ and ν only.
+* :class:`OptaxMixtureRule`: several optax methods in one program, chosen per
+  learner by the numeric leaf ``rule_index``; every method's update is
+  computed and the learner's own is selected, as ``FixedPointRule`` does
+  for its two rules. On a GPU a replay step is launch-bound, so one program
+  of all methods × seeds costs about what one method's program does.
 
 The rule owns its state (``AgentState.actor_opt`` / ``critic_opt``); the
 learner reads it only through the rule's methods (step-sizes for metrics,
@@ -299,6 +304,137 @@ class OptaxRule(StepRule):
         if self.method.eval_params is None:
             return params
         return self.method.eval_params(opt_state, params)
+
+
+class MixtureState(NamedTuple):
+    """State of :func:`optax_mixture`: the chosen method and every method's state.
+
+    Attributes:
+      index: int32 scalar, the method this learner uses.
+      states: one state per method; only ``states[index]`` ever changes.
+    """
+
+    index: jax.Array
+    states: tuple[Any, ...]
+
+
+def optax_mixture(
+    transforms: tuple[Transform, ...], index: Any
+) -> optax.GradientTransformation:
+    """One of ``transforms``, chosen by ``index`` (traced), as one transform.
+
+    ``update`` runs every transform and keeps method ``index``'s updates and
+    state; the other states stay at their ``init`` values, so a method that
+    would diverge on this learner's gradients never leaves a NaN behind
+    (``jnp.where`` selects, it does not mix).
+
+    Args:
+      transforms: the candidate methods (each built for this learner).
+      index: the chosen method, an integer (float32 leaves are rounded).
+
+    Returns:
+      An ``optax.GradientTransformation`` with state :class:`MixtureState`.
+    """
+
+    def init(params):
+        chosen = jnp.asarray(jnp.round(jnp.asarray(index)), jnp.int32)
+        return MixtureState(chosen, tuple(tx.init(params) for tx in transforms))
+
+    def update(updates, state, params=None):
+        outs = [
+            tx.update(updates, s, params)
+            for tx, s in zip(transforms, state.states, strict=True)
+        ]
+        chosen = [state.index == k for k in range(len(transforms))]
+        new_updates = outs[0][0]
+        for pick, (u, _) in zip(chosen[1:], outs[1:], strict=True):
+            new_updates = tree_where(pick, u, new_updates)
+        states = tuple(
+            tree_where(pick, new, old)
+            for pick, (_, new), old in zip(chosen, outs, state.states, strict=True)
+        )
+        return new_updates, MixtureState(state.index, states)
+
+    return optax.GradientTransformation(init, update)
+
+
+@dataclasses.dataclass(frozen=True)
+class OptaxMixtureRule(StepRule):
+    """Several :data:`OPTAX_METHODS` in one program, one per learner.
+
+    Math:
+      as :class:`OptaxRule` with method ``names[rule_index]``, where
+      ``rule_index`` is the learner's numeric leaf
+      (:class:`acerjax.acer.AcerHParams`). Learning rate: the learner's
+      ``actor_step_size`` / ``critic_step_size`` (each learner sets its
+      method's value).
+
+    Every learner carries every method's state and computes every method's
+    update; only its own is applied. A learner of method k computes exactly
+    what :class:`OptaxRule` ``(names[k])`` computes
+    (``tests/acer/test_acer_step_rules.py`` checks this bit for bit).
+
+    Attributes:
+      names: the methods, keys of :data:`OPTAX_METHODS`, no repeats.
+
+    Example:
+      >>> rule = OptaxMixtureRule(("adam", "dog"))
+      >>> rule.has_anchor
+      False
+      >>> OptaxMixtureRule(("adam", "adam"))
+      Traceback (most recent call last):
+      ...
+      ValueError: step_rule: OptaxMixtureRule names repeat: ('adam', 'adam')
+    """
+
+    names: tuple[str, ...]
+    has_anchor: ClassVar[bool] = False
+
+    def __post_init__(self):
+        if not isinstance(self.names, tuple) or not self.names:
+            raise ValueError(
+                f"step_rule: OptaxMixtureRule needs a non-empty tuple of names,"
+                f" got {self.names!r}"
+            )
+        for name in self.names:
+            OptaxRule(name)  # validates the name
+        if len(set(self.names)) != len(self.names):
+            raise ValueError(f"step_rule: OptaxMixtureRule names repeat: {self.names}")
+
+    def transforms(self, hparams, settings):
+        del settings
+
+        def mixture(learning_rate):
+            txs = tuple(OPTAX_METHODS[n].make(learning_rate) for n in self.names)
+            return optax_mixture(txs, hparams.rule_index)
+
+        return mixture(hparams.actor_step_size), mixture(hparams.critic_step_size)
+
+    def update(
+        self, tx, params, opt_state, grads, grads_at_anchor, step_size, use_fixed_point
+    ):
+        del grads_at_anchor, step_size, use_fixed_point
+        updates, opt_state = tx.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state
+
+    def step_sizes(self, actor_opt, critic_opt, hparams):
+        del actor_opt, critic_opt
+        return (
+            jnp.asarray(hparams.actor_step_size),
+            jnp.asarray(hparams.critic_step_size),
+        )
+
+    def state_ok(self, opt_state):
+        return all_finite(opt_state)
+
+    def acting_params(self, params, opt_state):
+        acting = params
+        for k, name in enumerate(self.names):
+            eval_params = OPTAX_METHODS[name].eval_params
+            if eval_params is not None:
+                candidate = eval_params(opt_state.states[k], params)
+                acting = tree_where(opt_state.index == k, candidate, acting)
+        return acting
 
 
 DEFAULT_STEP_RULE = FixedPointRule()

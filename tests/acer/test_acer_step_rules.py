@@ -332,3 +332,101 @@ def test_adam_learner_fault_is_isolated(adam_setup):
         if jnp.issubdtype(a.dtype, jax.dtypes.prng_key):
             a, b = jax.random.key_data(a), jax.random.key_data(b)
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+# --- several optax methods in one program ------------------------------------
+
+
+def test_optax_mixture_applies_only_the_chosen_method():
+    from acerjax.acer.step_rules import optax_mixture
+
+    params = jnp.array([1.0, -2.0, 0.5])
+    grads = [jnp.array([0.3, 0.1, -0.2]), jnp.array([-0.1, 0.4, 0.0])]
+    # The third method returns NaN updates: never chosen, it must not leak.
+    txs = (optax.sgd(0.1), optax.adam(0.1), optax.scale(float("nan")))
+    for k in (0, 1):
+        tx = optax_mixture(txs, jnp.float32(k))
+        state, want_state = tx.init(params), txs[k].init(params)
+        for g in grads:
+            updates, state = tx.update(g, state, params)
+            want, want_state = txs[k].update(g, want_state, params)
+            np.testing.assert_array_equal(updates, want)
+        for a, b in zip(
+            jax.tree.leaves(state.states[k]), jax.tree.leaves(want_state), strict=True
+        ):
+            np.testing.assert_array_equal(a, b)
+        other = 1 - k  # the unchosen method's state stays at its init
+        for a, b in zip(
+            jax.tree.leaves(state.states[other]),
+            jax.tree.leaves(txs[other].init(params)),
+            strict=True,
+        ):
+            np.testing.assert_array_equal(a, b)
+        assert np.all(np.isfinite(updates))
+
+
+MIXTURE = ("adam", "dog", "schedule_free_adamw")
+MIXTURE_LR = {"adam": 3e-3, "dog": 1.0, "schedule_free_adamw": 0.0025}
+
+
+def test_mixture_learners_equal_the_single_method_learners():
+    # One program with a learner per method gives each learner what that
+    # method's own OptaxRule program gives it (same key, same leaves).
+    from acerjax.acer import OptaxMixtureRule
+
+    keys = jax.random.split(jax.random.key(11), len(MIXTURE))
+
+    def run(rule, hparams, keys):
+        learner = make_learner(toy_config(False, step_rule=rule))
+        learner.validate(hparams)
+        state = learner.jit_batched_init()(keys, hparams)
+        state, metrics = learner.jit_batched_run(CHUNK)(state, hparams)
+        return state, metrics
+
+    base = toy_config(False).hparams
+    mixed_hp = stack_hparams(
+        [
+            base.replace(
+                use_fixed_point=False,
+                actor_step_size=MIXTURE_LR[n],
+                critic_step_size=MIXTURE_LR[n],
+                rule_index=k,
+            )
+            for k, n in enumerate(MIXTURE)
+        ]
+    )
+    mixed_state, mixed = run(OptaxMixtureRule(MIXTURE), mixed_hp, keys)
+    for k, name in enumerate(MIXTURE):
+        one_hp = stack_hparams(
+            [
+                base.replace(
+                    use_fixed_point=False,
+                    actor_step_size=MIXTURE_LR[name],
+                    critic_step_size=MIXTURE_LR[name],
+                )
+            ]
+        )
+        state, metrics = run(OptaxRule(name), one_hp, keys[k : k + 1])
+        assert int(metrics["episode/count"][0]) == int(mixed["episode/count"][k])
+        np.testing.assert_allclose(
+            metrics["episode/return"][0], mixed["episode/return"][k], atol=1e-4
+        )
+        np.testing.assert_allclose(
+            state.agent.actor_params[0], mixed_state.agent.actor_params[k], atol=1e-5
+        )
+        assert not bool(mixed["fault/flag"][k])
+
+
+def test_mixture_rule_index_is_validated_before_compiling():
+    from acerjax.acer import OptaxMixtureRule
+
+    config = toy_config(True, step_rule=OptaxMixtureRule(("adam", "dog")))
+    learner = make_learner(config)
+    with pytest.raises(ValueError, match=r"rule_index must be < 2"):
+        learner.validate(config.hparams.replace(rule_index=2))
+    with pytest.raises(ValueError, match=r"rule_index must be an integer"):
+        learner.validate(config.hparams.replace(rule_index=0.5))
+    with pytest.raises(ValueError, match=r"names repeat"):
+        OptaxMixtureRule(("adam", "adam"))
+    with pytest.raises(ValueError, match=r"unknown optax method"):
+        OptaxMixtureRule(("adam", "adamw"))
