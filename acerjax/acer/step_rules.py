@@ -225,8 +225,31 @@ OPTAX_METHODS: Mapping[str, OptaxMethod] = types.MappingProxyType(
 """Named optax methods an :class:`OptaxRule` can use (read-only)."""
 
 
+class _OptaxStep(StepRule):
+    """What the optax-based rules share: θ ← θ + u, lr leaves as step-sizes."""
+
+    has_anchor: ClassVar[bool] = False
+
+    def update(
+        self, tx, params, opt_state, grads, grads_at_anchor, step_size, use_fixed_point
+    ):
+        del grads_at_anchor, step_size, use_fixed_point
+        updates, opt_state = tx.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state
+
+    def step_sizes(self, actor_opt, critic_opt, hparams):
+        del actor_opt, critic_opt
+        return (
+            jnp.asarray(hparams.actor_step_size),
+            jnp.asarray(hparams.critic_step_size),
+        )
+
+    def state_ok(self, opt_state):
+        return all_finite(opt_state)
+
+
 @dataclasses.dataclass(frozen=True)
-class OptaxRule(StepRule):
+class OptaxRule(_OptaxStep):
     """An optax transform per network, learning rate = the learner's step-size leaf.
 
     Math:
@@ -282,23 +305,6 @@ class OptaxRule(StepRule):
             self.method.make(hparams.actor_step_size),
             self.method.make(hparams.critic_step_size),
         )
-
-    def update(
-        self, tx, params, opt_state, grads, grads_at_anchor, step_size, use_fixed_point
-    ):
-        del grads_at_anchor, step_size, use_fixed_point
-        updates, opt_state = tx.update(grads, opt_state, params)
-        return optax.apply_updates(params, updates), opt_state
-
-    def step_sizes(self, actor_opt, critic_opt, hparams):
-        del actor_opt, critic_opt
-        return (
-            jnp.asarray(hparams.actor_step_size),
-            jnp.asarray(hparams.critic_step_size),
-        )
-
-    def state_ok(self, opt_state):
-        return all_finite(opt_state)
 
     def acting_params(self, params, opt_state):
         if self.method.eval_params is None:
@@ -359,7 +365,7 @@ def optax_mixture(
 
 
 @dataclasses.dataclass(frozen=True)
-class OptaxMixtureRule(StepRule):
+class OptaxMixtureRule(_OptaxStep):
     """Several :data:`OPTAX_METHODS` in one program, one per learner.
 
     Math:
@@ -409,23 +415,6 @@ class OptaxMixtureRule(StepRule):
             return optax_mixture(txs, hparams.rule_index)
 
         return mixture(hparams.actor_step_size), mixture(hparams.critic_step_size)
-
-    def update(
-        self, tx, params, opt_state, grads, grads_at_anchor, step_size, use_fixed_point
-    ):
-        del grads_at_anchor, step_size, use_fixed_point
-        updates, opt_state = tx.update(grads, opt_state, params)
-        return optax.apply_updates(params, updates), opt_state
-
-    def step_sizes(self, actor_opt, critic_opt, hparams):
-        del actor_opt, critic_opt
-        return (
-            jnp.asarray(hparams.actor_step_size),
-            jnp.asarray(hparams.critic_step_size),
-        )
-
-    def state_ok(self, opt_state):
-        return all_finite(opt_state)
 
     def acting_params(self, params, opt_state):
         acting = params
