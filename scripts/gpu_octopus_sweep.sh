@@ -17,7 +17,7 @@ mkdir -p "$OUT" "$run"
 start=$(date +%s)
 sweep() {  # sweep SECONDS: run or resume, return the script's exit status
   timeout "$1" python experiments/octopus.py --size paper --out "$run" \
-    --ckpt-dir "$run/ckpt" "${args[@]}" 2>&1 | tr '\r' '\n' | grep -v "^\s*$" | tail -n 40
+    --ckpt-dir "$run/ckpt" --progress "${args[@]}" 2>&1 | tr '\r' '\n' | grep -v "^\s*$" | tail -n 40
   return "${PIPESTATUS[0]}"
 }
 args=("$@")

@@ -27,7 +27,13 @@ def sweep_parser(description: str, sizes: Mapping[str, Mapping[str, Any]]):
         "--no-resume", action="store_true", help="refuse to start if checkpoints exist"
     )
     p.add_argument("--seed", type=int, default=0, help="base PRNG seed")
-    p.add_argument("--no-progress", action="store_true")
+    bar = p.add_mutually_exclusive_group()
+    bar.add_argument("--no-progress", action="store_true")
+    bar.add_argument(
+        "--progress",
+        action="store_true",
+        help="draw the bar even when stderr is no terminal (logs of remote runs)",
+    )
     return p
 
 
@@ -48,7 +54,7 @@ def run_sweep_from_args(
         pathlib.Path(args.out or default_out),
         ckpt_dir=args.ckpt_dir,
         resume=not args.no_resume,
-        progress=False if args.no_progress else None,
+        progress=False if args.no_progress else (True if args.progress else None),
         smooth=smooth,
     )
     print(

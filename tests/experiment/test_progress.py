@@ -82,3 +82,15 @@ def test_runner_drives_the_bar(tmp_path):
     )
     text = out.getvalue()
     assert "24.0/24.0" in text and "return=2" in text  # tqdm unit_scale: 24.0
+
+
+def test_sweep_flags_force_the_bar_on_or_off():
+    import pytest
+
+    from acerjax.experiment.cli import sweep_parser
+
+    p = sweep_parser("test", {"small": {}})
+    assert p.parse_args(["--progress"]).progress
+    assert p.parse_args(["--no-progress"]).no_progress
+    with pytest.raises(SystemExit):  # one or the other
+        p.parse_args(["--progress", "--no-progress"])
