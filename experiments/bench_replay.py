@@ -102,35 +102,51 @@ def _filled_buffer(sizes: Sizes, policy, key: jax.Array, count: int):
 
 @dataclasses.dataclass(frozen=True)
 class Variant:
-    """A replay-step build: parameter layout, gradient path, carry packing.
+    """A replay-step build: parameter layout, gradient path, contraction, packing.
 
-    ``(flat|tree)/(sample|window)[/unpacked]``; the learner's build is
-    ``flat/sample`` (its replay loop carries the fixed-point scalars packed,
-    :mod:`acerjax.acer.carry_packing`); ``/unpacked`` carries them as
+    ``(flat|tree)/(sample|window|explicit)[/reduce][/unpacked]``; the
+    learner's build is ``flat/sample`` (its replay loop carries the
+    fixed-point scalars packed, :mod:`acerjax.acer.carry_packing`);
+    ``/reduce`` writes the explicit perceptron's layers as summed broadcast
+    products instead of matmuls; ``/unpacked`` carries the scalars as
     separate leaves, as sessions 1–2 did.
     """
 
     flat_params: bool
     gradient_from: str
     packed: bool = True
+    contraction: str = "dot"
 
     @property
     def name(self) -> str:
         layout = "flat" if self.flat_params else "tree"
-        return f"{layout}/{self.gradient_from}" + ("" if self.packed else "/unpacked")
+        return (
+            f"{layout}/{self.gradient_from}"
+            + ("/reduce" if self.contraction == "reduce" else "")
+            + ("" if self.packed else "/unpacked")
+        )
 
     @classmethod
     def parse(cls, text: str) -> Variant:
         layout, gradient_from, *rest = text.split("/")
-        if (
-            layout not in ("flat", "tree")
-            or gradient_from not in ("sample", "window")
-            or rest not in ([], ["unpacked"])
-        ):
+        ok = (
+            layout in ("flat", "tree")
+            and gradient_from in ("sample", "window", "explicit")
+            and rest in ([], ["reduce"], ["unpacked"], ["reduce", "unpacked"])
+            and (gradient_from == "explicit") >= ("reduce" in rest)
+            and (layout == "flat") >= (gradient_from == "explicit")
+        )
+        if not ok:
             raise ValueError(
-                f"variant must be (flat|tree)/(sample|window)[/unpacked]: {text!r}"
+                "variant must be (flat|tree)/(sample|window)[/unpacked] or"
+                f" flat/explicit[/reduce][/unpacked]: {text!r}"
             )
-        return cls(layout == "flat", gradient_from, packed=not rest)
+        return cls(
+            layout == "flat",
+            gradient_from,
+            packed="unpacked" not in rest,
+            contraction="reduce" if "reduce" in rest else "dot",
+        )
 
 
 def make_benchmarks(sizes: Sizes, num_steps: int, variant: Variant, unroll: int = 1):
@@ -156,6 +172,7 @@ def make_benchmarks(sizes: Sizes, num_steps: int, variant: Variant, unroll: int 
             k_max=k_max,
             fixed_point=settings,
             gradient_from=variant.gradient_from,
+            contraction=variant.contraction,
         )
     )
     hp = canonicalize_hparams(AcerHParams(rho=sizes.rho, use_fixed_point=True))
@@ -247,7 +264,8 @@ def main() -> None:
     parser.add_argument(
         "--variants",
         default="flat/sample/unpacked,flat/sample",
-        help="comma-separated (flat|tree)/(sample|window)[/unpacked] builds",
+        help="comma-separated builds: (flat|tree)/(sample|window)[/unpacked],"
+        " flat/explicit[/reduce][/unpacked]",
     )
     parser.add_argument("--unroll", type=int, default=1, help="scan unroll (both)")
     parser.add_argument("--json", default=None, help="write the results here")

@@ -17,7 +17,12 @@ from __future__ import annotations
 
 from acerjax.acer import LinearRamp, half_cheetah_preset
 from acerjax.envs.cheetah import HalfCheetah
-from acerjax.experiment.cli import pick, run_sweep_from_args, sweep_parser
+from acerjax.experiment.cli import (
+    pick,
+    run_sweep_from_args,
+    sweep_parser,
+    with_build_flags,
+)
 from acerjax.experiment.sharding import maybe_initialize_distributed
 from acerjax.experiment.sweep import SweepSpec, parse_constants
 
@@ -63,6 +68,7 @@ def main(argv=None):
         intensity=LinearRamp(min_capacity=100),
         max_episodes=env_steps // 1000 + 2,
     )
+    config = with_build_flags(config, args)
     spec = SweepSpec(
         name="cheetah",
         config=config,

@@ -16,7 +16,12 @@ performance. ``--size paper`` is the paper's setting (10 seeds, constants
 from __future__ import annotations
 
 from acerjax.acer import LinearRamp, octopus_preset
-from acerjax.experiment.cli import pick, run_sweep_from_args, sweep_parser
+from acerjax.experiment.cli import (
+    pick,
+    run_sweep_from_args,
+    sweep_parser,
+    with_build_flags,
+)
 from acerjax.experiment.sharding import maybe_initialize_distributed
 from acerjax.experiment.sweep import SweepSpec, parse_constants
 
@@ -57,6 +62,7 @@ def main(argv=None):
         intensity=LinearRamp(min_capacity=size["min_capacity"]),
         max_episodes=episodes + 50,
     )
+    config = with_build_flags(config, args)
     spec = SweepSpec(
         name="octopus",
         config=config,

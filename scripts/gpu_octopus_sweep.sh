@@ -6,7 +6,8 @@
 # the same call to go on. Usage on the device (no brax needed):
 #   bash scripts/gpu_octopus_sweep.sh [BUDGET_SECONDS] [extra octopus.py flags]
 # With XLA_FLAGS unset it uses runs/best_xla_flags (gpu_replay_flags.sh) if
-# present, and falls back to XLA's defaults if the run fails under them.
+# present, and falls back to XLA's defaults if the run fails under them; it
+# passes the flags in runs/best_build (gpu_replay_builds.sh) if present.
 set -u
 export PYTHONPATH=$PWD PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}
@@ -21,10 +22,14 @@ sweep() {  # sweep SECONDS: run or resume, return the script's exit status
   return "${PIPESTATUS[0]}"
 }
 args=("$@")
+if [ -s runs/best_build ]; then  # gpu_replay_builds.sh: the fastest replay build
+  read -r -a build < runs/best_build
+  args=("${build[@]}" "${args[@]}")
+fi
 if [ -z "${XLA_FLAGS+x}" ] && [ -s runs/best_xla_flags ]; then
   export XLA_FLAGS="$(cat runs/best_xla_flags)"
 fi
-echo "XLA_FLAGS='${XLA_FLAGS:-}'"
+echo "XLA_FLAGS='${XLA_FLAGS:-}'  octopus.py flags: ${args[*]:-}"
 sweep "$budget"; rc=$?
 left=$(( budget - ($(date +%s) - start) ))
 if [ "$rc" -ne 0 ] && [ "$rc" -ne 124 ] && [ -n "${XLA_FLAGS:-}" ] && [ "$left" -gt 60 ]; then

@@ -30,12 +30,13 @@ import numpy as np
 from flax import struct
 
 from acerjax.acer.intensity import IntensitySchedule, LinearRamp
+from acerjax.acer.perceptron import CONTRACTIONS
 from acerjax.acer.policies import PolicyParams
 from acerjax.acer.step_rules import DEFAULT_STEP_RULE, StepRule
 from acerjax.envs.base import BoxActions, DiscreteActions, Environment
 
 ACTIVATIONS = ("tanh", "logistic")
-GRADIENT_FROM = ("auto", "sample", "window")
+GRADIENT_FROM = ("auto", "sample", "window", "explicit")
 FP_SCALINGS = ("max", "decay", "current")
 
 
@@ -220,8 +221,15 @@ class AcerConfig:
         estimate already ran, cotangent on row 0. Measured
         (``docs/bench_replay.md``): ``"sample"`` is faster on the CPU and on
         the H100 (49 against 59 kernels per step there: the batched window
-        backward adds layout transposes); ``"auto"`` is an alias of
+        backward adds layout transposes); ``"explicit"`` (flat parameters
+        only) the perceptron's explicit backward at row 0 from the hidden
+        units of the window forward (:mod:`acerjax.acer.perceptron`): no
+        extra forward, no W×-sized backward. ``"auto"`` is an alias of
         ``"sample"``, kept for configs that name it.
+      contraction: with ``gradient_from="explicit"``, the perceptron layers
+        as matmuls (``"dot"``) or as summed broadcast products
+        (``"reduce"``: one fusion per layer, no layout transposes for the
+        θ/θ* pair).
     """
 
     env: Environment
@@ -240,6 +248,7 @@ class AcerConfig:
     flat_params: bool = True
     gradient_from: str = "sample"
     step_rule: StepRule = DEFAULT_STEP_RULE
+    contraction: str = "dot"
 
     def __post_init__(self):
         if not isinstance(self.env, Environment):
@@ -262,6 +271,12 @@ class AcerConfig:
             raise ValueError(
                 f"gradient_from must be one of {GRADIENT_FROM},"
                 f" got {self.gradient_from!r}"
+            )
+        if self.gradient_from == "explicit" and not self.flat_params:
+            raise ValueError("gradient_from='explicit' needs flat_params=True")
+        if self.contraction not in CONTRACTIONS:
+            raise ValueError(
+                f"contraction must be one of {CONTRACTIONS}, got {self.contraction!r}"
             )
         if not 0.0 < self.k_tail < 1.0:
             raise ValueError(f"k_tail must lie in (0, 1), got {self.k_tail}")

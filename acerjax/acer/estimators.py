@@ -80,6 +80,26 @@ def sample_truncation(key: jax.Array, rho: ArrayLike, k_max: int) -> jax.Array:
     return truncation_from_bits(jax.random.bits(key, (), jnp.uint32), rho, k_max)
 
 
+def prefix_sum(x: ArrayLike) -> jax.Array:
+    """Inclusive prefix sums ``[..., W] -> [..., W]`` as one masked reduction.
+
+    ``out[k] = Σ_{j ≤ k} x[j]``, summed as a ``[W, W]`` lower-triangular
+    select and one reduction over j. For the short windows of a replay step
+    (W ≈ 40–90) this is one fused kernel, where ``jnp.cumsum`` lowers on the
+    CPU and the GPU to several (a blocked reduce-window: pad, two window
+    reductions, slices) — and a replay step on a GPU is bound by kernel
+    launches.
+
+    Example:
+      >>> prefix_sum(jnp.array([1.0, 2.0, 3.0])).tolist()
+      [1.0, 3.0, 6.0]
+    """
+    x = jnp.asarray(x)
+    w = x.shape[-1]
+    lower = jnp.arange(w)[None, :] <= jnp.arange(w)[:, None]  # [k, j]: j ≤ k
+    return jnp.sum(jnp.where(lower, x[..., None, :], 0), axis=-1)
+
+
 def coefficient_from_log_ratios(
     rewards: ArrayLike,
     values: ArrayLike,
@@ -115,14 +135,14 @@ def coefficient_from_log_ratios(
     ended = jnp.asarray(ended, bool)
     (w,) = rewards.shape
     k = jnp.arange(w)
-    # Tuple k is summed iff k ≤ K and no tuple before k ended the trajectory:
-    # exclusive cumulative "any ended".
-    ended_before = jnp.cumsum(ended.astype(jnp.int32)) - ended.astype(jnp.int32)
-    include = (k <= K) & (ended_before == 0)
+    # Tuple k is summed iff k ≤ K and no tuple before k ended the trajectory,
+    # i.e. k ≤ the first ended index (one min-reduction, not a cumsum).
+    first_end = jnp.min(jnp.where(ended, k, w))
+    include = (k <= K) & (k <= first_end)
     d = rewards + gamma * jnp.where(terminated, 0.0, next_values) - values
     # Σ ln ratios over the included prefix only: excluded (possibly stale)
-    # entries must not leak into the product through the cumulative sum.
-    log_prod = jnp.cumsum(jnp.where(include, log_ratios, 0.0))
+    # entries must not leak into the product through the prefix sum.
+    log_prod = prefix_sum(jnp.where(include, log_ratios, 0.0))
     weight = jnp.exp(jnp.minimum(log_prod, jnp.log(b)))
     discount = jnp.asarray(alpha, jnp.float32) ** k
     terms = jnp.where(include, discount * d * weight, 0.0)

@@ -23,6 +23,8 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
+from acerjax.acer.perceptron import FlatPerceptron
+
 _ACTIVATIONS = {"tanh": jnp.tanh, "logistic": jax.nn.sigmoid}
 
 
@@ -154,6 +156,27 @@ class AcerNetworks:
             return actor, critic
         actor_layout, critic_layout = self._layouts()
         return actor_layout.ravel(actor), critic_layout.ravel(critic)
+
+    def perceptrons(
+        self, contraction: str = "dot"
+    ) -> tuple[FlatPerceptron, FlatPerceptron]:
+        """The actor's and the critic's :class:`FlatPerceptron` (flat layout only).
+
+        Their explicit forward and backward work on the same flat vectors as
+        ``actor_apply`` / ``critic_apply`` (the replay step's
+        ``gradient_from="explicit"``).
+        """
+        if not self.flat_params:
+            raise ValueError("perceptrons() needs flat_params=True")
+        actor_layout, critic_layout = self._layouts()
+        return (
+            FlatPerceptron.from_layout(
+                actor_layout, self.actor.activation, contraction
+            ),
+            FlatPerceptron.from_layout(
+                critic_layout, self.critic.activation, contraction
+            ),
+        )
 
     def actor_tree(self, params: Any) -> Any:
         """θ as the flax parameter tree (identity unless ``flat_params``)."""

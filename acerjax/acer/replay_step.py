@@ -28,7 +28,11 @@ VJP of a one-state forward at the pair of points (least arithmetic: two tiny
 forwards more, but no backward over the window — best on a CPU);
 ``"window"`` from the VJP of the window forwards above with the cotangent on
 row 0 (W× the backward arithmetic, which a GPU does not notice, and two
-forwards' kernels fewer).
+forwards' kernels fewer); ``"explicit"`` (flat parameters) from the
+perceptron's own backward at row 0, fed by the hidden units the window
+forwards kept (:mod:`acerjax.acer.perceptron`): no extra forward and a
+one-state backward, a few fused outer products written straight into the
+flat gradient.
 """
 
 from __future__ import annotations
@@ -46,6 +50,7 @@ from acerjax.acer.config import AcerHParams, FixedPointSettings
 from acerjax.acer.estimators import coefficient_from_log_ratios, truncation_from_bits
 from acerjax.acer.faults import tree_where
 from acerjax.acer.networks import AcerNetworks
+from acerjax.acer.perceptron import CONTRACTIONS
 from acerjax.acer.policies import Policy
 from acerjax.acer.replay import ReplayBuffer, offset_from_bits, read_window
 from acerjax.acer.step_rules import DEFAULT_STEP_RULE, StepRule
@@ -190,11 +195,15 @@ class ReplayStepSpec:
       policy: the actor's distribution.
       k_max: K is clipped here; the window holds ``k_max + 1`` tuples.
       fixed_point: static fixed-point options.
-      gradient_from: ``"sample"`` (VJP of a one-state forward at sᵢ) or
-        ``"window"`` (VJP of the window forward, cotangent on row 0); see
-        :class:`acerjax.acer.AcerConfig`.
+      gradient_from: ``"sample"`` (VJP of a one-state forward at sᵢ),
+        ``"window"`` (VJP of the window forward, cotangent on row 0) or
+        ``"explicit"`` (the perceptron's backward at row 0 from the window
+        forward's hidden units, :mod:`acerjax.acer.perceptron`; flat
+        parameters only); see :class:`acerjax.acer.AcerConfig`.
       step_rule: how θ and ν move given g (and g* if the rule has an
         anchor); :mod:`acerjax.acer.step_rules`.
+      contraction: the explicit perceptron's layers as matmuls (``"dot"``)
+        or as summed broadcast products (``"reduce"``); ``"explicit"`` only.
     """
 
     networks: AcerNetworks
@@ -203,12 +212,19 @@ class ReplayStepSpec:
     fixed_point: FixedPointSettings
     gradient_from: str = "sample"
     step_rule: StepRule = DEFAULT_STEP_RULE
+    contraction: str = "dot"
 
     def __post_init__(self):
-        if self.gradient_from not in ("sample", "window"):
+        if self.gradient_from not in ("sample", "window", "explicit"):
             raise ValueError(
-                "gradient_from must be 'sample' or 'window',"
+                "gradient_from must be 'sample', 'window' or 'explicit',"
                 f" got {self.gradient_from!r}"
+            )
+        if self.gradient_from == "explicit" and not self.networks.flat_params:
+            raise ValueError("gradient_from='explicit' needs flat parameters")
+        if self.contraction not in CONTRACTIONS:
+            raise ValueError(
+                f"contraction must be one of {CONTRACTIONS}, got {self.contraction!r}"
             )
         if not isinstance(self.step_rule, StepRule):
             raise ValueError(f"step_rule must be a StepRule, got {self.step_rule!r}")
@@ -266,6 +282,10 @@ def make_replay_step(
             return _unpair(grads)
         return jax.tree.map(lambda x: x[0], grads), None
 
+    explicit = spec.gradient_from == "explicit"
+    if explicit:
+        actor_net, critic_net = nets.perceptrons(spec.contraction)
+
     def replay_step(agent, buffer, bits, active, hparams):
         offset = offset_from_bits(buffer, bits[0])
         truncation = truncation_from_bits(bits[1], hparams.rho, spec.k_max)
@@ -301,7 +321,10 @@ def make_replay_step(
         def critic_window(q):
             return jax.vmap(nets.critic_apply, in_axes=(0, None))(q, states)
 
-        if from_window:
+        if explicit:
+            critic_hidden, values = critic_net.forward(critic_pair, states)
+            values = values[..., 0]  # [2, 2W]; hidden units [2, 2W, N_C]
+        elif from_window:
             values, critic_window_vjp = jax.vjp(critic_window, critic_pair)
         else:
             values = critic_window(critic_pair)  # [2, 2W]
@@ -315,7 +338,10 @@ def make_replay_step(
             penalty = jax.vmap(lambda m: policy.penalty(m[0], pp))(mu)
             return log_probs, penalty  # [2, W], [2] (penalty at sᵢ)
 
-        if from_window:
+        if explicit:
+            actor_hidden, mu = actor_net.forward(actor_pair, tr.obs)  # [2, W, ·]
+            log_probs = jax.vmap(lambda m: policy.log_prob(m, tr.action, pp))(mu)
+        elif from_window:
             (log_probs, _), actor_window_vjp = jax.vjp(actor_window, actor_pair)
         else:
             log_probs, _ = actor_window(actor_pair)
@@ -325,7 +351,18 @@ def make_replay_step(
 
         # g = ∇[−z ln π(aᵢ; sᵢ, ·) + l(sᵢ, ·)] at θ and θ* (z is a constant).
         ones = jnp.ones((num_points,), jnp.float32)
-        if from_window:
+        if explicit:
+            # ∂/∂μ at sᵢ of −z ln π(aᵢ; μ) + l(μ), then the perceptron's
+            # backward from the window forward's hidden units at row 0.
+            def loss_at_sample(mu_i, z):
+                log_prob = policy.log_prob(mu_i, tr.action[0], pp)
+                return -z * log_prob + policy.penalty(mu_i, pp)
+
+            d_mu = jax.vmap(jax.grad(loss_at_sample))(mu[:, 0], z_actor)
+            actor_grads = actor_net.backward(
+                actor_pair, tr.obs[0], actor_hidden[:, 0], d_mu
+            )
+        elif from_window:
             (actor_grads,) = actor_window_vjp((-z_actor[:, None] * first_row, ones))
         else:
             # Backward over the one state sᵢ only: a VJP of its own forward.
@@ -348,13 +385,20 @@ def make_replay_step(
         )
 
         # --- critic with the updated actor θ' (importance ratios under θ').
-        mu_new = nets.actor_apply(actor_params, tr.obs)
+        if explicit:
+            mu_new = actor_net.forward(actor_params[None], tr.obs)[1][0]
+        else:
+            mu_new = nets.actor_apply(actor_params, tr.obs)
         log_ratios_new = policy.log_prob(mu_new, tr.action, pp) - tr.log_prob
         z_critic = jax.vmap(coefficient, in_axes=(0, 0, None))(
             values[:, :w], values[:, w:], log_ratios_new
         )  # [2]: at ν and at ν*
         # g = ∇[−z V̄(sᵢ; ·)] at ν and ν*.
-        if from_window:
+        if explicit:
+            critic_grads = critic_net.backward(
+                critic_pair, states[0], critic_hidden[:, 0], -z_critic[:, None]
+            )
+        elif from_window:
             row0 = jnp.concatenate([first_row, jnp.zeros((w,), jnp.float32)])
             (critic_grads,) = critic_window_vjp(-z_critic[:, None] * row0)
         else:

@@ -428,6 +428,7 @@ def make_learner(config: AcerConfig, env: Environment | None = None) -> Learner:
         fixed_point=config.fixed_point,
         gradient_from=gradient_from,
         step_rule=config.step_rule,
+        contraction=config.contraction,
     )
     return Learner(
         config=config,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import pathlib
 from collections.abc import Mapping
 from typing import Any
@@ -27,6 +28,7 @@ def sweep_parser(description: str, sizes: Mapping[str, Mapping[str, Any]]):
         "--no-resume", action="store_true", help="refuse to start if checkpoints exist"
     )
     p.add_argument("--seed", type=int, default=0, help="base PRNG seed")
+    add_build_flags(p)
     bar = p.add_mutually_exclusive_group()
     bar.add_argument("--no-progress", action="store_true")
     bar.add_argument(
@@ -41,6 +43,38 @@ def pick(args: argparse.Namespace, size: Mapping[str, Any], name: str) -> Any:
     """The flag ``name`` if given, else the size preset's value."""
     value = getattr(args, name)
     return size[name] if value is None else value
+
+
+def add_build_flags(p: argparse.ArgumentParser) -> None:
+    """``--gradient-from`` and ``--contraction``: how a replay step is compiled."""
+    p.add_argument(
+        "--gradient-from",
+        choices=("auto", "sample", "window", "explicit"),
+        help="how a replay step gets its gradients (AcerConfig.gradient_from)",
+    )
+    p.add_argument(
+        "--contraction",
+        choices=("dot", "reduce"),
+        help="explicit perceptron layers as matmuls or reductions"
+        " (AcerConfig.contraction)",
+    )
+
+
+def with_build_flags(config, args: argparse.Namespace):
+    """``config`` with ``--gradient-from`` / ``--contraction`` applied if given.
+
+    Same learner, different kernels (``docs/bench_replay.md``); the config
+    re-validates, so a bad combination is refused before anything compiles.
+    """
+    changes = {
+        field: value
+        for field, value in (
+            ("gradient_from", args.gradient_from),
+            ("contraction", args.contraction),
+        )
+        if value is not None
+    }
+    return dataclasses.replace(config, **changes) if changes else config
 
 
 def run_sweep_from_args(

@@ -43,12 +43,19 @@ W = K_MAX + 1
 SETTINGS = FixedPointSettings()
 
 
-# (gradient_from, flat_params): both gradient paths and both parameter layouts
-# must give the reference's numbers.
-VARIANTS = [("sample", False), ("window", True), ("window", False), ("sample", True)]
+# (gradient_from, flat_params[, contraction]): every gradient path and both
+# parameter layouts must give the reference's numbers.
+VARIANTS = [
+    ("sample", False),
+    ("window", True),
+    ("explicit", True, "reduce"),
+    ("window", False),
+    ("sample", True),
+    ("explicit", True, "dot"),
+]
 
 
-def _problem(discrete, gradient_from="sample", flat=False):
+def _problem(discrete, gradient_from="sample", flat=False, contraction="dot"):
     space = DiscreteActions(3) if discrete else BoxActions(2, -1.0, 1.0)
     policy = make_policy(space)
     nets = make_acer_networks(
@@ -60,6 +67,7 @@ def _problem(discrete, gradient_from="sample", flat=False):
         k_max=K_MAX,
         fixed_point=SETTINGS,
         gradient_from=gradient_from,
+        contraction=contraction,
     )
     return policy, nets, spec
 
@@ -219,8 +227,8 @@ def _hp(use_fp):
 
 
 @functools.cache
-def _jitted_step(discrete, gradient_from="sample", flat=False):
-    return jax.jit(make_replay_step(_problem(discrete, gradient_from, flat)[2]))
+def _jitted_step(discrete, *variant):
+    return jax.jit(make_replay_step(_problem(discrete, *variant)[2]))
 
 
 def _assert_trees_close(a, b, rtol=2e-5, atol=1e-6):
@@ -276,7 +284,7 @@ def test_fixed_point_rule_matches_reference(variant):
     assert max(jax.tree.leaves(diff)) > 0
 
 
-@pytest.mark.parametrize("variant", VARIANTS[:2])
+@pytest.mark.parametrize("variant", VARIANTS[:3])
 @pytest.mark.parametrize("use_fp", [True, False])
 def test_inactive_step_is_bit_identical(use_fp, variant):
     policy, nets, _ = _problem(True, *variant)

@@ -63,6 +63,7 @@ CASES = [
     ("adam", False, ("window", True)),
     ("dog", True, ("sample", False)),
     ("schedule_free_adamw", False, ("window", True)),
+    ("mechanize_sgd", False, ("explicit", True, "reduce")),
 ]
 
 
