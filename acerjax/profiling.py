@@ -50,6 +50,44 @@ def _computations(hlo_text: str) -> dict[str, list[str]]:
     return comps
 
 
+def _largest_body(comps: dict[str, list[str]]) -> list[str]:
+    bodies = {
+        m.group(1)
+        for lines in comps.values()
+        for line in lines
+        if (m := _WHILE_BODY.search(line))
+    }
+    kernels = {
+        body: [
+            line
+            for line in comps.get(body, [])
+            if (m := _INSTRUCTION.match(line)) and m.group(1) not in _FREE
+        ]
+        for body in bodies
+    }
+    return max(kernels.values(), key=len, default=[])
+
+
+_NAMED = re.compile(r"^\s*(?:ROOT )?%?([\w.\-]+) = (.+?) ([a-z][\w\-]*)\(")
+
+
+def loop_body_listing(hlo_text: str) -> list[tuple[str, str, str]]:
+    """The kernels of the largest ``while`` body, in program order.
+
+    Returns:
+      ``[(opcode, result shape, instruction name), …]``, e.g.
+      ``("fusion", "f32[50,2,42]{2,1,0}", "loop_reduce_fusion.3")``: the
+      names say what XLA fused (on a GPU ``…_fusion`` kinds, Triton gemms,
+      ``copy`` for layout changes), which is where a launch-bound step's
+      time goes.
+    """
+    out = []
+    for line in _largest_body(_computations(hlo_text)):
+        if m := _NAMED.match(line):
+            out.append((m.group(3), m.group(2), m.group(1)))
+    return out
+
+
 def loop_body_kernels(hlo_text: str) -> collections.Counter:
     """Opcode counts of the kernels in the largest ``while`` body.
 
@@ -69,26 +107,32 @@ def loop_body_kernels(hlo_text: str) -> collections.Counter:
       >>> sum(counts.values()) >= 1
       True
     """
-    comps = _computations(hlo_text)
-    bodies = {
-        m.group(1)
-        for lines in comps.values()
-        for line in lines
-        if (m := _WHILE_BODY.search(line))
-    }
-    best: collections.Counter = collections.Counter()
-    for body in bodies:
-        counts = collections.Counter()
-        for line in comps.get(body, []):
-            match = _INSTRUCTION.match(line)
-            if match and match.group(1) not in _FREE:
-                counts[match.group(1)] += 1
-        if sum(counts.values()) > sum(best.values()):
-            best = counts
-    return best
+    counts = collections.Counter()
+    for line in _largest_body(_computations(hlo_text)):
+        counts[_INSTRUCTION.match(line).group(1)] += 1
+    return counts
 
 
 def kernel_summary(counts: collections.Counter) -> str:
     """``"total=N (fusion=a custom-call=b …)"`` for printing."""
     parts = " ".join(f"{k}={v}" for k, v in counts.most_common())
     return f"total={sum(counts.values())} ({parts})"
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m acerjax.profiling FILE.hlo.txt``: list a dumped loop body."""
+    import argparse
+
+    parser = argparse.ArgumentParser(description=main.__doc__)
+    parser.add_argument("hlo", nargs="+", help="optimized HLO text files")
+    args = parser.parse_args(argv)
+    for path in args.hlo:
+        with open(path) as f:
+            text = f.read()
+        print(f"# {path}: {kernel_summary(loop_body_kernels(text))}")
+        for opcode, shape, name in loop_body_listing(text):
+            print(f"{opcode:12s} {shape:40s} {name}")
+
+
+if __name__ == "__main__":
+    main()
