@@ -11,7 +11,9 @@ paid as in the learner), vmapped over 1, 10 and 100 learners:
 * ``floor``: one ``value_and_grad`` of the actor (−ln π(a|s)) and one of the
   critic (½(V(s) − r)²) on one sample of the same sizes, plus an SGD apply.
 
-Printed: µs per step, replay/floor, and N-learner/1-learner time ratios.
+Printed: µs per step, replay/floor, and N-learner/1-learner time ratios. The
+floor is one program whatever the build, so it is compiled and timed once
+per learner count (at the first build's turn) and shared by every build's row.
 Targets on a GPU: replay ≤ 2× floor; 100 learners ≤ 1.5× one learner.
 
 Usage::
@@ -287,6 +289,7 @@ def main() -> None:
         f"jax={jax.__version__}"
     )
     rows, kernels = [], {}
+    floors = {}  # learners -> floor seconds: the floor is the same for every build
     for variant in variants:
         replay_fn, floor_fn, make_inputs = make_benchmarks(
             sizes, args.steps, variant, args.unroll
@@ -294,17 +297,22 @@ def main() -> None:
         for n in learners:
             inputs = make_inputs(n)
             replay_c, replay_k = compile_call(replay_fn, inputs)
-            floor_c, floor_k = compile_call(floor_fn, inputs)
+            if n not in floors:
+                floor_c, floor_k = compile_call(floor_fn, inputs)
+                kernels["floor"] = kernel_summary(floor_k)
+                floors[n] = time_call(floor_c, inputs, args.repeats) / args.steps
+                if args.dump_hlo and n == max(learners):
+                    folder = pathlib.Path(args.dump_hlo)
+                    folder.mkdir(parents=True, exist_ok=True)
+                    (folder / f"floor_{n}.hlo.txt").write_text(floor_c.as_text())
             if args.dump_hlo and n == max(learners):
                 folder = pathlib.Path(args.dump_hlo)
                 folder.mkdir(parents=True, exist_ok=True)
                 tag = variant.name.replace("/", "_")
                 (folder / f"replay_{tag}_{n}.hlo.txt").write_text(replay_c.as_text())
-                (folder / f"floor_{n}.hlo.txt").write_text(floor_c.as_text())
             kernels[variant.name] = kernel_summary(replay_k)
-            kernels["floor"] = kernel_summary(floor_k)
             t_replay = time_call(replay_c, inputs, args.repeats) / args.steps
-            t_floor = time_call(floor_c, inputs, args.repeats) / args.steps
+            t_floor = floors[n]
             rows.append(
                 dict(
                     variant=variant.name,
