@@ -216,16 +216,17 @@ class AcerConfig:
         per replay step (the GPU runs a replay step launch-bound). Same
         arithmetic; ``Learner.networks.actor_tree`` gives the flax tree.
       gradient_from: how a replay step gets ∇ at the sampled tuple sᵢ
-        (same math, different rounding): ``"sample"`` (default) a VJP of a
-        one-state forward; ``"window"`` the VJP of the window forward the
-        estimate already ran, cotangent on row 0. Measured
-        (``docs/bench_replay.md``): ``"sample"`` is faster on the CPU and on
-        the H100 (49 against 59 kernels per step there: the batched window
-        backward adds layout transposes); ``"explicit"`` (flat parameters
-        only) the perceptron's explicit backward at row 0 from the hidden
-        units of the window forward (:mod:`acerjax.acer.perceptron`): no
-        extra forward, no W×-sized backward. ``"auto"`` is an alias of
-        ``"sample"``, kept for configs that name it.
+        (same math, different rounding): ``"sample"`` a VJP of a one-state
+        forward; ``"window"`` the VJP of the window forward the estimate
+        already ran, cotangent on row 0; ``"explicit"`` (flat parameters
+        only) the perceptron's own backward at row 0 from the hidden units
+        of the window forward (:mod:`acerjax.acer.perceptron`): no extra
+        forward, no W×-sized backward. ``"auto"`` (default) picks by
+        backend what was measured fastest (``docs/bench_replay.md``):
+        ``"explicit"`` on the CPU with flat parameters (20–35 % faster than
+        ``"sample"`` at 10 learners), ``"sample"`` elsewhere (on the H100
+        ``"sample"`` beat ``"window"``, 49 against 59 kernels per step: the
+        batched window backward adds layout transposes).
       contraction: with ``gradient_from="explicit"``, the perceptron layers
         as matmuls (``"dot"``) or as summed broadcast products
         (``"reduce"``: one fusion per layer, no layout transposes for the
@@ -246,7 +247,7 @@ class AcerConfig:
     num_env_steps: int = 100_000
     fixed_point: FixedPointSettings = FixedPointSettings()
     flat_params: bool = True
-    gradient_from: str = "sample"
+    gradient_from: str = "auto"
     step_rule: StepRule = DEFAULT_STEP_RULE
     contraction: str = "dot"
 

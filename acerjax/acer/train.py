@@ -418,15 +418,12 @@ def make_learner(config: AcerConfig, env: Environment | None = None) -> Learner:
         activation=config.activation,
         flat_params=config.flat_params,
     )
-    gradient_from = config.gradient_from
-    if gradient_from == "auto":  # measured fastest on CPU and H100 alike
-        gradient_from = "sample"
     spec = ReplayStepSpec(
         networks=networks,
         policy=policy,
         k_max=config.k_max,
         fixed_point=config.fixed_point,
-        gradient_from=gradient_from,
+        gradient_from=resolve_gradient_from(config),
         step_rule=config.step_rule,
         contraction=config.contraction,
     )
@@ -437,6 +434,20 @@ def make_learner(config: AcerConfig, env: Environment | None = None) -> Learner:
         policy=policy,
         replay_step=make_replay_step(spec),
     )
+
+
+def resolve_gradient_from(config: AcerConfig) -> str:
+    """The replay build that ``config.gradient_from`` names on this backend.
+
+    ``"auto"`` is ``"explicit"`` on the CPU with flat parameters and
+    ``"sample"`` otherwise: the builds measured fastest there
+    (``docs/bench_replay.md``). Any other value is returned as is.
+    """
+    if config.gradient_from != "auto":
+        return config.gradient_from
+    if config.flat_params and jax.default_backend() == "cpu":
+        return "explicit"
+    return "sample"
 
 
 def make_train(config: AcerConfig) -> Callable[..., tuple[LearnerState, Metrics]]:

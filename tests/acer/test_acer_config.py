@@ -37,6 +37,8 @@ ENV = PointMass()
         ("k_tail", 0.0),
         ("intensity", 7),
         ("env", "octopus"),
+        ("gradient_from", "vjp"),
+        ("contraction", "matmul"),
     ],
 )
 def test_static_field_errors_name_the_field(field, value):
@@ -64,6 +66,23 @@ def test_static_field_errors_name_the_field(field, value):
 def test_hparam_errors_name_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         AcerConfig(env=ENV, hparams=AcerHParams(**{field: value}))
+
+
+def test_explicit_gradients_need_flat_params():
+    with pytest.raises(ValueError, match="gradient_from='explicit'"):
+        AcerConfig(env=ENV, gradient_from="explicit", flat_params=False)
+
+
+def test_auto_gradient_path_is_resolved_per_backend():
+    from acerjax.acer.train import resolve_gradient_from
+
+    cpu = jax.default_backend() == "cpu"
+    assert resolve_gradient_from(AcerConfig(env=ENV)) == (
+        "explicit" if cpu else "sample"
+    )
+    assert resolve_gradient_from(AcerConfig(env=ENV, flat_params=False)) == "sample"
+    for name in ("sample", "window"):
+        assert resolve_gradient_from(AcerConfig(env=ENV, gradient_from=name)) == name
 
 
 def test_batched_hparam_error_and_shape_mismatch():
