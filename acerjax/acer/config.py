@@ -223,7 +223,7 @@ class AcerConfig:
         of the window forward (:mod:`acerjax.acer.perceptron`): no extra
         forward, no W×-sized backward. ``"auto"`` (default) picks by
         backend what was measured fastest (``docs/bench_replay.md``):
-        ``"explicit"`` on the CPU with flat parameters (20–35 % faster than
+        ``"explicit"`` on the CPU with flat parameters (16–35 % faster than
         ``"sample"`` at 10 learners), ``"sample"`` elsewhere (on the H100
         ``"sample"`` beat ``"window"``, 49 against 59 kernels per step: the
         batched window backward adds layout transposes).
