@@ -323,6 +323,12 @@ def main() -> None:
                     floor_kernels=sum(floor_k.values()),
                 )
             )
+            # As measured, so a run cut short still reports what it timed.
+            print(
+                f"# {variant.name} learners={n}: replay {1e6 * t_replay:.1f} µs,"
+                f" floor {1e6 * t_floor:.1f} µs, {kernel_summary(replay_k)}",
+                flush=True,
+            )
 
     print("# kernels per scan step (instructions of the compiled loop body):")
     for name, summary in kernels.items():
