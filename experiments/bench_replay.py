@@ -289,6 +289,25 @@ def main() -> None:
         f"jax={jax.__version__}"
     )
     rows, kernels = [], {}
+    meta = dict(
+        preset=args.preset,
+        backend=jax.default_backend(),
+        device=device.device_kind,
+        steps=args.steps,
+        repeats=args.repeats,
+        unroll=args.unroll,
+        jax=jax.__version__,
+        host=platform.node(),
+        date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        kernels=kernels,
+    )
+
+    def save():
+        """Rewrite ``--json`` with the rows so far (a run cut short keeps them)."""
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(dict(meta=meta, rows=rows), f, indent=2)
+
     floors = {}  # learners -> floor seconds: the floor is the same for every build
     for variant in variants:
         replay_fn, floor_fn, make_inputs = make_benchmarks(
@@ -329,6 +348,7 @@ def main() -> None:
                 f" floor {1e6 * t_floor:.1f} µs, {kernel_summary(replay_k)}",
                 flush=True,
             )
+            save()
 
     print("# kernels per scan step (instructions of the compiled loop body):")
     for name, summary in kernels.items():
@@ -348,21 +368,7 @@ def main() -> None:
             f"{1e6 * r['floor_s']:>9.1f}  {r['replay_over_floor']:>12.2f}  "
             f"{r['replay_scaling']:>10.2f}  {r['floor_scaling']:>9.2f}"
         )
-    if args.json:
-        meta = dict(
-            preset=args.preset,
-            backend=jax.default_backend(),
-            device=device.device_kind,
-            steps=args.steps,
-            repeats=args.repeats,
-            unroll=args.unroll,
-            jax=jax.__version__,
-            host=platform.node(),
-            date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-            kernels=kernels,
-        )
-        with open(args.json, "w") as f:
-            json.dump(dict(meta=meta, rows=rows), f, indent=2)
+    save()
 
 
 if __name__ == "__main__":

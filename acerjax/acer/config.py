@@ -231,6 +231,11 @@ class AcerConfig:
         as matmuls (``"dot"``) or as summed broadcast products
         (``"reduce"``: one fusion per layer, no layout transposes for the
         θ/θ* pair).
+      replay_unroll: unroll factor of the ``comp_steps`` replay scan (a
+        divisor of ``comp_steps`` is best). Same arithmetic; on a GPU an
+        unrolled body lets XLA overlap one replay step's critic with the
+        next step's actor and saves loop iterations
+        (``docs/bench_replay.md``).
     """
 
     env: Environment
@@ -250,6 +255,7 @@ class AcerConfig:
     gradient_from: str = "auto"
     step_rule: StepRule = DEFAULT_STEP_RULE
     contraction: str = "dot"
+    replay_unroll: int = 1
 
     def __post_init__(self):
         if not isinstance(self.env, Environment):
@@ -258,7 +264,13 @@ class AcerConfig:
             raise ValueError(f"env.action_space unsupported: {self.env.action_space}")
         if not isinstance(self.hparams, AcerHParams):
             raise ValueError(f"hparams must be AcerHParams, got {type(self.hparams)}")
-        for name in ("actor_hidden", "critic_hidden", "buffer_size", "max_episodes"):
+        for name in (
+            "actor_hidden",
+            "critic_hidden",
+            "buffer_size",
+            "max_episodes",
+            "replay_unroll",
+        ):
             _check_int(name, getattr(self, name), minimum=1)
         for name in ("k_max", "comp_steps", "num_env_steps"):
             _check_int(name, getattr(self, name), minimum=0)

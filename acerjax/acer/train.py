@@ -333,7 +333,10 @@ class Learner:
         # one loop buffer instead of ~20, so XLA needs no copy kernels for
         # them (bit-identical; acerjax.acer.carry_packing).
         return scan_with_packed_scalars(
-            replay_body, agent, (steps, replay_bits(key, comp_steps))
+            replay_body,
+            agent,
+            (steps, replay_bits(key, comp_steps)),
+            unroll=min(self.config.replay_unroll, comp_steps),
         )
 
     def _record(self, state, agent, hparams, reward, done, info):

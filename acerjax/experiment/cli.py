@@ -46,7 +46,7 @@ def pick(args: argparse.Namespace, size: Mapping[str, Any], name: str) -> Any:
 
 
 def add_build_flags(p: argparse.ArgumentParser) -> None:
-    """``--gradient-from`` and ``--contraction``: how a replay step is compiled."""
+    """``--gradient-from``, ``--contraction``, ``--replay-unroll``: the replay build."""
     p.add_argument(
         "--gradient-from",
         choices=("auto", "sample", "window", "explicit"),
@@ -58,10 +58,15 @@ def add_build_flags(p: argparse.ArgumentParser) -> None:
         help="explicit perceptron layers as matmuls or reductions"
         " (AcerConfig.contraction)",
     )
+    p.add_argument(
+        "--replay-unroll",
+        type=int,
+        help="unroll factor of the replay scan (AcerConfig.replay_unroll)",
+    )
 
 
 def with_build_flags(config, args: argparse.Namespace):
-    """``config`` with ``--gradient-from`` / ``--contraction`` applied if given.
+    """``config`` with the build flags (``add_build_flags``) applied if given.
 
     Same learner, different kernels (``docs/bench_replay.md``); the config
     re-validates, so a bad combination is refused before anything compiles.
@@ -71,6 +76,7 @@ def with_build_flags(config, args: argparse.Namespace):
         for field, value in (
             ("gradient_from", args.gradient_from),
             ("contraction", args.contraction),
+            ("replay_unroll", args.replay_unroll),
         )
         if value is not None
     }

@@ -39,6 +39,7 @@ ENV = PointMass()
         ("env", "octopus"),
         ("gradient_from", "vjp"),
         ("contraction", "matmul"),
+        ("replay_unroll", 0),
     ],
 )
 def test_static_field_errors_name_the_field(field, value):
