@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Replay-step builds side by side on one card, in one device call (≤ 570 s):
+# Replay-step builds side by side on one card, in one device call (DEADLINE
+# seconds, default 570):
 # the builds, then the fastest one with its replay scan unrolled, then the
 # sweep breakdown (environment / replay / host per env step) with whatever
 # won. Builds (bench_replay.py --variants): the learner's flat/sample and the
@@ -16,10 +17,10 @@ OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT" runs
 start=$(date +%s)
 left() { echo $(( ${DEADLINE:-570} - ($(date +%s) - start) )); }
-variants=${VARIANTS:-flat/sample,flat/explicit,flat/explicit/reduce}
+variants=${VARIANTS:-flat/sample,flat/explicit/reduce,flat/explicit}
 unroll=${UNROLL:-4}
 echo "=== bench_replay ($(date -u +%H:%M:%S))"
-timeout 300 python experiments/bench_replay.py --variants "$variants" \
+timeout $(( $(left) > 420 ? 300 : $(left) - 120 )) python experiments/bench_replay.py --variants "$variants" \
   --learners 1,50,100 --steps 100 --repeats 3 --json "$OUT/bench_replay.json" \
   --dump-hlo "$OUT/hlo" "$@" 2>&1 | grep -v "^\s*$" | tail -n 20
 pick() {  # pick JSON [UNROLLED_JSON]: print the winner's flags, write them
@@ -60,6 +61,7 @@ timeout $(( $(left) > 200 ? 150 : $(left) / 2 )) python experiments/bench_replay
   --json "$OUT/unroll.json" "$@" 2>&1 | grep -v "^\s*$" | tail -n 6
 pick "$OUT/bench_replay.json" "$OUT/unroll.json"
 echo "=== bench_sweep_breakdown $(cat runs/best_build) ($(date -u +%H:%M:%S), $(left) s left)"
+[ "$(left)" -gt 90 ] || { echo "=== no time left for the breakdown"; exit 0; }
 # shellcheck disable=SC2046
 timeout $(( $(left) - 10 )) python experiments/bench_sweep_breakdown.py $(cat runs/best_build) \
   --json "$OUT/sweep_breakdown.json" 2>&1 | grep -v "^\s*$" | tail -n 12
