@@ -21,7 +21,7 @@ variants=${VARIANTS:-flat/sample,flat/explicit/reduce,flat/explicit}
 unroll=${UNROLL:-4}
 echo "=== bench_replay ($(date -u +%H:%M:%S))"
 timeout $(( $(left) > 420 ? 300 : $(left) - 120 )) python experiments/bench_replay.py --variants "$variants" \
-  --learners 1,50,100 --steps 100 --repeats 3 --json "$OUT/bench_replay.json" \
+  --learners "${LEARNERS:-1,50,100}" --steps 100 --repeats 3 --json "$OUT/bench_replay.json" \
   --dump-hlo "$OUT/hlo" "$@" 2>&1 | grep -v "^\s*$" | tail -n 20
 pick() {  # pick JSON [UNROLLED_JSON]: print the winner's flags, write them
   python - "$OUT" "$@" <<'PY'
