@@ -208,16 +208,20 @@ def test_no_perturbation_option():
 # --- vmap over 1000 goals equals the loop ---------------------------------------
 
 
+ACTIONS = jnp.array([0, 2, 4])  # Actions 1, 3, 5
+
+
 def _rollout(key, params):
-    """reset, then Actions 1, 3, 5 (one step each)."""
+    """reset, then Actions 1, 3, 5: states ``[4]``, observations and rewards ``[3]``."""
     obs, state = ENV.reset(key, params)
 
     def env_step(state, action):
-        obs, state, reward, *_ = ENV.step(key, state, action, params)
-        return state, (obs, reward)
+        obs, next_state, reward, *_ = ENV.step(key, state, action, params)
+        return next_state, (state, obs, reward)
 
-    state, (obs, rewards) = jax.lax.scan(env_step, state, jnp.array([0, 2, 4]))
-    return obs[-1], state, rewards
+    last, (states, obs, rewards) = jax.lax.scan(env_step, state, ACTIONS)
+    states = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), states, last)
+    return states, obs, rewards
 
 
 def test_vmap_over_1000_goals_equals_loop(reset_batch):
@@ -228,23 +232,33 @@ def test_vmap_over_1000_goals_equals_loop(reset_batch):
         np.testing.assert_array_equal(state_b.positions[i], state.positions)
         np.testing.assert_allclose(state_b.goal[i], state.goal, rtol=1e-6)
         np.testing.assert_allclose(obs_b[i], obs, rtol=1e-5, atol=1e-6)
-    # Stepping: batched and unbatched code round differently and the dynamics
-    # amplify rounding (float32 differs by ~1e-2 after 3 steps), so compare in
-    # float64, where the same 3 steps agree to ~3e-6 (measured).
+    # Stepping: batched and unbatched code round differently, and the arm's
+    # pressure law p ∝ sign(q)·√|q| has an infinite slope where an area is at
+    # rest (q = 0, as at reset), so whole trajectories drift apart with the
+    # CPU's code generation (float64, key 750: 2e-11 after one step, 1e-7
+    # after two, 1e-3 after three on an AVX2 machine). Each step is therefore
+    # compared from the same state: the batched trajectory's state t stepped
+    # alone must give its state t + 1.
     with jax.enable_x64(True):
         params = OctopusParams()
-        obs_b, state_b, rew_b = jax.jit(jax.vmap(_rollout, in_axes=(0, None)))(
+        states_b, obs_b, rew_b = jax.jit(jax.vmap(_rollout, in_axes=(0, None)))(
             keys, params
         )
-        assert obs_b.shape == (1000, 12) and rew_b.shape == (1000, 3)
-        assert state_b.positions.dtype == jnp.float64
-        single = jax.jit(_rollout)
+        assert obs_b.shape == (1000, 3, 12) and rew_b.shape == (1000, 3)
+        assert states_b.positions.dtype == jnp.float64
+        step = jax.jit(ENV.step)
         for i in subsample:
-            obs, state, rew = single(keys[i], params)
-            np.testing.assert_allclose(state_b.positions[i], state.positions, atol=1e-4)
-            np.testing.assert_allclose(rew_b[i], rew, atol=1e-4)
-            np.testing.assert_allclose(obs_b[i], obs, atol=1e-2)  # velocities / 0.01
-            np.testing.assert_array_equal(state_b.time[i], state.time)
+            for t in range(3):
+                before = jax.tree.map(lambda x, i=i, t=t: x[i, t], states_b)
+                after = jax.tree.map(lambda x, i=i, t=t: x[i, t + 1], states_b)
+                obs, state, reward, *_ = step(keys[i], before, ACTIONS[t], params)
+                np.testing.assert_allclose(state.positions, after.positions, atol=1e-8)
+                np.testing.assert_allclose(
+                    state.velocities, after.velocities, rtol=1e-6, atol=1e-6
+                )
+                np.testing.assert_allclose(reward, rew_b[i, t], atol=1e-8)
+                np.testing.assert_allclose(obs, obs_b[i, t], rtol=1e-6, atol=1e-6)
+                np.testing.assert_array_equal(state.time, after.time)
 
 
 def test_vmap_over_params():
