@@ -27,6 +27,7 @@ from typing import Any, TypeVar
 
 import jax
 import numpy as np
+from jax._src import distributed as jax_distributed  # the coordination client
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
@@ -240,6 +241,35 @@ def local_rows(tree: Any) -> tuple[np.ndarray, Any]:
     return found, local
 
 
+# Seconds a process waits at ``align_processes`` for the slowest one.
+ALIGN_TIMEOUT_S = 1800
+_barriers = iter(range(1 << 62))  # same sequence on every process (SPMD)
+
+
+def align_processes() -> None:
+    """Waits, on the coordination service, until every process is here.
+
+    Called before each cross-process collective of this module. The CPU
+    collectives (Gloo) give a late peer only 30 s, at the first collective
+    and at each one after, and processes drift further apart than that
+    when one compiles or writes a checkpoint on a loaded machine (seen with
+    four test workers on two cores: ``GetKeyValue() timed out``). This
+    barrier waits up to :data:`ALIGN_TIMEOUT_S` instead, so the collective
+    starts with every process present. A no-op with one process.
+
+    It uses the distributed client of ``jax.distributed.initialize``
+    (``jax._src.distributed.global_state.client``: not public, but what
+    orbax's own multi-host barriers call).
+    """
+    if jax.process_count() == 1:
+        return
+    client = jax_distributed.global_state.client
+    if client is not None:
+        client.wait_at_barrier(
+            f"acerjax/align/{next(_barriers)}", ALIGN_TIMEOUT_S * 1000
+        )
+
+
 def gather(tree: PyTree) -> PyTree:
     """Every host gets the whole of each (global) array: NumPy copies.
 
@@ -258,6 +288,7 @@ def gather(tree: PyTree) -> PyTree:
     """
     if jax.process_count() == 1:
         return jax.device_get(tree)
+    align_processes()
     return multihost_utils.process_allgather(tree, tiled=True)
 
 
@@ -275,6 +306,7 @@ def sync_processes(name: str) -> None:
       >>> sync_processes("after_setup")  # one process: returns at once
     """
     if jax.process_count() > 1:
+        align_processes()
         multihost_utils.sync_global_devices(name)
 
 

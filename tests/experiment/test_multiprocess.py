@@ -231,3 +231,31 @@ def test_merge_logs_refuses_different_headers(tmp_path):
             tmp_path / "m.csv",
             sort_by=["learner"],
         )
+
+
+def test_a_peer_later_than_gloo_allows_still_meets_the_others(tmp_path):
+    # Gloo gives a late peer 30 s at a collective; a process that compiles or
+    # writes a checkpoint on a loaded machine can be later than that.
+    # sharding.align_processes waits on the coordination service first.
+    address = f"localhost:{_free_port()}"
+    logs = [tmp_path / f"late.p{k}.log" for k in range(PROCESSES)]
+    procs = []
+    for k, log in enumerate(logs):
+        with open(log, "w") as f:
+            procs.append(
+                subprocess.Popen(
+                    [sys.executable, str(HERE / "late_peer_run.py"), "--late", "35"],
+                    stdout=f,
+                    stderr=subprocess.STDOUT,
+                    cwd=REPO,
+                    env=_env(
+                        JAX_COORDINATOR_ADDRESS=address,
+                        JAX_NUM_PROCESSES=str(PROCESSES),
+                        JAX_PROCESS_ID=str(k),
+                    ),
+                )
+            )
+    _wait_all(procs, logs)
+    for k, log in enumerate(logs):
+        line = [ln for ln in log.read_text().splitlines() if ln.startswith("{")][-1]
+        assert json.loads(line) == {"process": k, "gathered": [0, 1, 2, 3]}
