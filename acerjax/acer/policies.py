@@ -91,7 +91,12 @@ class SoftmaxPolicy:
         logits = jnp.asarray(mu) / params.temperature
         logp_all = jax.nn.log_softmax(logits, axis=-1)
         action = jnp.asarray(action).astype(jnp.int32)
-        return jnp.take_along_axis(logp_all, action[..., None], axis=-1)[..., 0]
+        # A one-hot select and sum, not take_along_axis: the same value bit
+        # for bit (one term, the rest exact zeros), but its gradient is an
+        # elementwise select that fuses, where take_along_axis's is a
+        # scatter-add into zeros (three GPU kernels per replay step).
+        chosen = jnp.arange(logp_all.shape[-1]) == action[..., None]
+        return jnp.sum(jnp.where(chosen, logp_all, 0.0), axis=-1)
 
     def sample(self, key: jax.Array, mu: ArrayLike, params: PolicyParams):
         """Draw a ~ π(·; s, θ); returns ``(action int32 [], log_prob [])``."""

@@ -173,8 +173,18 @@ def replay_bits(key: jax.Array, num_steps: int | None = None) -> jax.Array:
 
 
 def _pair(a: Any, b: Any) -> Any:
-    """Stack two pytrees of one structure along a new leading axis ``[2]``."""
-    return jax.tree.map(lambda x, y: jnp.stack([x, y]), a, b)
+    """Stack two pytrees of one structure along a new leading axis ``[2]``.
+
+    Written as a select on the new axis rather than ``jnp.stack``: the same
+    values, but elementwise, so XLA fuses it into the forward that reads the
+    pair, where a stack is a concatenation kernel of its own.
+    """
+
+    def pair(x, y):
+        first = jnp.arange(2).reshape((2,) + (1,) * jnp.ndim(x)) == 0
+        return jnp.where(first, x, y)
+
+    return jax.tree.map(pair, a, b)
 
 
 def _unpair(tree: Any) -> tuple[Any, Any]:

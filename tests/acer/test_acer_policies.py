@@ -187,3 +187,22 @@ def test_logistic_activation_option():
     np.testing.assert_allclose(net.apply(params, x), want, rtol=1e-6)
     with pytest.raises(ValueError, match="activation"):
         make_mlp(3, 1, "relu")
+
+
+def test_softmax_log_prob_is_the_chosen_log_softmax_without_a_scatter():
+    # The one-hot select gives take_along_axis's values bit for bit, and its
+    # gradient is elementwise: no scatter kernel in the compiled backward.
+    policy, pp = SoftmaxPolicy(6), PolicyParams()
+    mu = jax.random.normal(jax.random.key(0), (4, 42, 6)) * 30.0
+    actions = jax.random.randint(jax.random.key(1), (4, 42), 0, 6)
+    logp_all = jax.nn.log_softmax(mu / pp.temperature, axis=-1)
+    expected = jnp.take_along_axis(logp_all, actions[..., None], axis=-1)[..., 0]
+    got = policy.log_prob(mu, actions, pp)
+    assert jnp.array_equal(got, expected)
+    assert jnp.array_equal(policy.log_prob(mu, actions.astype(jnp.float32), pp), got)
+
+    grad = jax.jit(jax.grad(lambda m: policy.log_prob(m, actions, pp).sum()))
+    assert " scatter(" not in grad.lower(mu).compile().as_text()
+    one_hot = jax.nn.one_hot(actions, 6)
+    expected_grad = (one_hot - jax.nn.softmax(mu / pp.temperature)) / pp.temperature
+    assert jnp.allclose(grad(mu), expected_grad, atol=1e-6)
