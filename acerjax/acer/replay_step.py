@@ -326,6 +326,11 @@ def make_replay_step(
         # --- critic at (ν, ν*) on [s; s′] of the window: one batched forward
         # [2, 2W], shared by the actor's estimate (ν part) and the critic's.
         states = jnp.concatenate([tr.obs, tr.next_obs], axis=0)  # [2W, O]
+        # The actor reads the same rows from ``states``: one materialised copy
+        # of the window's observations instead of two (a GPU kernel fewer).
+        # The barrier keeps XLA from folding the slice back into tr.obs.
+        states = jax.lax.optimization_barrier(states)
+        obs = states[:w]  # [W, O], = tr.obs
         critic_pair = points(agent.critic_params, agent.critic_opt)
 
         def critic_window(q):
@@ -349,7 +354,7 @@ def make_replay_step(
             return log_probs, penalty  # [2, W], [2] (penalty at sᵢ)
 
         if explicit:
-            actor_hidden, mu = actor_net.forward(actor_pair, tr.obs)  # [2, W, ·]
+            actor_hidden, mu = actor_net.forward(actor_pair, obs)  # [2, W, ·]
             log_probs = jax.vmap(lambda m: policy.log_prob(m, tr.action, pp))(mu)
         elif from_window:
             (log_probs, _), actor_window_vjp = jax.vjp(actor_window, actor_pair)
@@ -370,7 +375,7 @@ def make_replay_step(
 
             d_mu = jax.vmap(jax.grad(loss_at_sample))(mu[:, 0], z_actor)
             actor_grads = actor_net.backward(
-                actor_pair, tr.obs[0], actor_hidden[:, 0], d_mu
+                actor_pair, obs[0], actor_hidden[:, 0], d_mu
             )
         elif from_window:
             (actor_grads,) = actor_window_vjp((-z_actor[:, None] * first_row, ones))
@@ -396,7 +401,7 @@ def make_replay_step(
 
         # --- critic with the updated actor θ' (importance ratios under θ').
         if explicit:
-            mu_new = actor_net.forward(actor_params[None], tr.obs)[1][0]
+            mu_new = actor_net.forward(actor_params[None], obs)[1][0]
         else:
             mu_new = nets.actor_apply(actor_params, tr.obs)
         log_ratios_new = policy.log_prob(mu_new, tr.action, pp) - tr.log_prob
