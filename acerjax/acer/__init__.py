@@ -3,12 +3,13 @@
 from acerjax.acer.config import (
     AcerConfig,
     AcerHParams,
-    FixedPointSettings,
     canonicalize_hparams,
     k_max_for_tail,
     validate_hparams,
 )
 from acerjax.acer.estimators import (
+    CoefficientSum,
+    accumulate_coefficient,
     coefficient_from_log_ratios,
     randomized_truncated_coefficient,
     sample_truncation,
@@ -49,6 +50,7 @@ from acerjax.acer.replay_step import (
     make_optimizers,
     make_replay_step,
     replay_bits,
+    window_coefficient,
 )
 from acerjax.acer.step_rules import (
     OPTAX_METHODS,
@@ -73,11 +75,11 @@ __all__ = [
     "AcerHParams",
     "AcerNetworks",
     "AgentState",
+    "CoefficientSum",
     "ConstantIntensity",
     "EpisodeTable",
     "FaultState",
     "FixedPointRule",
-    "FixedPointSettings",
     "FlatLayout",
     "GaussianPolicy",
     "IntensitySchedule",
@@ -96,6 +98,7 @@ __all__ = [
     "Transition",
     "TransitionLayout",
     "Window",
+    "accumulate_coefficient",
     "agent_init",
     "all_finite",
     "buffer_add",
@@ -125,4 +128,5 @@ __all__ = [
     "stack_hparams",
     "truncation_from_bits",
     "validate_hparams",
+    "window_coefficient",
 ]

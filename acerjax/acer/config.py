@@ -6,12 +6,13 @@ Two objects describe a learner, rejax-style:
   fixes shapes or loop lengths (environment, network widths, buffer size,
   ``k_max``, ``comp_steps``, the replay-intensity schedule, the size of the
   episode table). Changing one of them compiles a new program.
-* :class:`AcerHParams` — a ``flax.struct.dataclass`` whose every field is a
-  numeric leaf (γ, α, ρ, b, step-sizes, α₀ of both fixed-point modules,
-  ``use_fixed_point``, σ, …). A batch of settings is an ``AcerHParams`` whose
-  leaves have a leading ``[B]`` axis, so a sweep over seeds *and* settings —
-  fixed-point learners and constant-step-size learners mixed — is one
-  ``jit(vmap(...))`` call.
+* :class:`AcerHParams` — a ``flax.struct.dataclass`` of numeric leaves (γ,
+  α, ρ, b, step-sizes, ``use_fixed_point``, σ, …), with the hyperparameters
+  of the actor's and the critic's fixed-point modules as two
+  :class:`acerjax.optim.FixedPointHyperParams`. A batch of settings is an
+  ``AcerHParams`` whose leaves have a leading ``[B]`` axis, so a sweep over
+  seeds *and* settings — fixed-point learners and constant-step-size
+  learners mixed — is one ``jit(vmap(...))`` call.
 
 Both are validated on the host before anything compiles; a bad value raises a
 ``ValueError`` naming the field. The paper's settings are in
@@ -30,14 +31,12 @@ import numpy as np
 from flax import struct
 
 from acerjax.acer.intensity import IntensitySchedule, LinearRamp
-from acerjax.acer.perceptron import CONTRACTIONS
 from acerjax.acer.policies import PolicyParams
 from acerjax.acer.step_rules import DEFAULT_STEP_RULE, StepRule
 from acerjax.envs.base import BoxActions, DiscreteActions, Environment
+from acerjax.optim import FixedPointHyperParams, check_hyperparams
 
 ACTIVATIONS = ("tanh", "logistic")
-GRADIENT_FROM = ("auto", "sample", "window", "explicit")
-FP_SCALINGS = ("max", "decay", "current")
 
 
 def _check_int(name: str, value: Any, *, minimum: int) -> None:
@@ -81,38 +80,6 @@ def k_max_for_tail(rho: float, tail: float = 1e-4) -> int:
     return m
 
 
-@dataclasses.dataclass(frozen=True)
-class FixedPointSettings:
-    """Static options of the two fixed-point modules (Algorithm 3, spec §2).
-
-    Attributes:
-      scaling: the h̄ rule of lines 24/26: ``"max"`` (default), ``"decay"``,
-        ``"current"``.
-      k0: number of initial periods spent at the origin.
-      n_min: shortest estimation period that may end (≥ 2, spec §2 notes).
-      hbar_floor: line 24 option, ``"sq_norm"`` (default) or ``"scaled"``.
-      increment: line 25 option, ``"rel"`` (default) or ``"exp"``.
-    """
-
-    scaling: str = "max"
-    k0: int = 3
-    n_min: int = 2
-    hbar_floor: str = "sq_norm"
-    increment: str = "rel"
-
-    def __post_init__(self):
-        if self.scaling not in FP_SCALINGS:
-            raise ValueError(
-                f"fixed_point.scaling must be in {FP_SCALINGS}, got {self.scaling!r}"
-            )
-        _check_int("fixed_point.k0", self.k0, minimum=0)
-        _check_int("fixed_point.n_min", self.n_min, minimum=2)
-        if self.hbar_floor not in ("sq_norm", "scaled"):
-            raise ValueError(f"fixed_point.hbar_floor invalid: {self.hbar_floor!r}")
-        if self.increment not in ("rel", "exp"):
-            raise ValueError(f"fixed_point.increment invalid: {self.increment!r}")
-
-
 @struct.dataclass
 class AcerHParams:
     """Vmappable numeric hyperparameters of one learner (every field is a leaf).
@@ -129,20 +96,17 @@ class AcerHParams:
         (Algorithm 4); 0/False ⇒ constant step-sizes (Algorithm 2).
       actor_step_size: β_θ of Algorithm 2 (used when ``use_fixed_point`` is 0).
       critic_step_size: β_ν of Algorithm 2 (used when ``use_fixed_point`` is 0).
-      fp_alpha0_actor: α₀ of the actor's fixed-point module.
-      fp_alpha0_critic: α₀ of the critic's fixed-point module.
-      fp_alpha1: α₁ of both fixed-point modules.
-      fp_alpha2: α₂ of both fixed-point modules.
-      fp_kappa0: κ₀ (tightening of the instability test in the first k₀ periods).
-      fp_initial_step_size: β₀ of both fixed-point modules.
+      actor_fixed_point: the actor's fixed-point module (α₀ = 0.2, α₁, α₂,
+        κ₀, β₀, k₀, n_min, … and the static h̄ options; validated by
+        :func:`acerjax.optim.check_hyperparams`).
+      critic_fixed_point: the critic's fixed-point module (α₀ = 0.3).
       temperature: τ of the softmax actor, P(i) ∝ exp(μᵢ/τ) (eq. 20).
       sigma: σ of the Gaussian actor N(μ, σ²I).
       penalty_coef: c of the penalty l(s, θ) = c Σ max{0, |μᵢ| − bound}².
       penalty_bound: the bound of that penalty.
-      rule_index: which method of an
+      rule_index: the method of an
         :class:`~acerjax.acer.step_rules.OptaxMixtureRule` this learner uses
-        (an integer ≥ 0, stored as float32 like every leaf; other rules
-        ignore it).
+        (read and validated by that rule only; other rules ignore it).
     """
 
     gamma: Any = 0.98
@@ -152,12 +116,8 @@ class AcerHParams:
     use_fixed_point: Any = True
     actor_step_size: Any = 1e-3
     critic_step_size: Any = 1e-3
-    fp_alpha0_actor: Any = 0.2
-    fp_alpha0_critic: Any = 0.3
-    fp_alpha1: Any = 0.9
-    fp_alpha2: Any = 0.5
-    fp_kappa0: Any = 0.5
-    fp_initial_step_size: Any = 1.0
+    actor_fixed_point: FixedPointHyperParams = FixedPointHyperParams(alpha0=0.2)
+    critic_fixed_point: FixedPointHyperParams = FixedPointHyperParams(alpha0=0.3)
     temperature: Any = 10.0
     sigma: Any = 5.0 / 30.0
     penalty_coef: Any = 1.0
@@ -180,13 +140,8 @@ def canonicalize_hparams(hparams: AcerHParams) -> AcerHParams:
     Python floats and float64 NumPy arrays would otherwise change dtypes (and
     so recompile) from one call to the next.
     """
-    fields = {
-        f.name: jnp.asarray(getattr(hparams, f.name), jnp.float32)
-        for f in dataclasses.fields(hparams)
-        if f.name != "use_fixed_point"
-    }
-    fields["use_fixed_point"] = jnp.asarray(hparams.use_fixed_point) != 0
-    return AcerHParams(**fields)
+    as_float = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), hparams)
+    return as_float.replace(use_fixed_point=jnp.asarray(hparams.use_fixed_point) != 0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -206,36 +161,12 @@ class AcerConfig:
       k_tail: admissible clipping probability ρ^(k_max+1).
       comp_steps: replay steps per environment step (the length of the masked
         replay scan; ν(t) ≤ comp_steps).
-      intensity: the replay-intensity schedule ν(t) (default the spec's linear
-        ramp with ``min_capacity = 1000``).
+      intensity: the replay-intensity schedule ν(t) (default the linear
+        ramp of ``docs/algorithm.md`` with ``min_capacity = 1000``).
       max_episodes: size of the per-learner episode table.
       num_env_steps: environment steps of ``make_train``'s ``train``.
-      fixed_point: static options of the fixed-point modules.
-      flat_params: keep each network's parameters (and so the fixed-point
-        states) as one vector ``[P]``: far fewer, larger array operations
-        per replay step (the GPU runs a replay step launch-bound). Same
-        arithmetic; ``Learner.networks.actor_tree`` gives the flax tree.
-      gradient_from: how a replay step gets ∇ at the sampled tuple sᵢ
-        (same math, different rounding): ``"sample"`` a VJP of a one-state
-        forward; ``"window"`` the VJP of the window forward the estimate
-        already ran, cotangent on row 0; ``"explicit"`` (flat parameters
-        only) the perceptron's own backward at row 0 from the hidden units
-        of the window forward (:mod:`acerjax.acer.perceptron`): no extra
-        forward, no W×-sized backward. ``"auto"`` (default) picks by
-        backend what was measured fastest (``docs/bench_replay.md``):
-        ``"explicit"`` on the CPU with flat parameters (16–35 % faster than
-        ``"sample"`` at 10 learners), ``"sample"`` elsewhere (on the H100
-        ``"sample"`` beat ``"window"``, 49 against 59 kernels per step: the
-        batched window backward adds layout transposes).
-      contraction: with ``gradient_from="explicit"``, the perceptron layers
-        as matmuls (``"dot"``) or as summed broadcast products
-        (``"reduce"``: one fusion per layer, no layout transposes for the
-        θ/θ* pair).
-      replay_unroll: unroll factor of the ``comp_steps`` replay scan (a
-        divisor of ``comp_steps`` is best). Same arithmetic; on a GPU an
-        unrolled body lets XLA overlap one replay step's critic with the
-        next step's actor and saves loop iterations
-        (``docs/bench_replay.md``).
+      step_rule: how θ and ν move given the gradient estimates (default the
+        paper's fixed-point/constant rule, :mod:`acerjax.acer.step_rules`).
     """
 
     env: Environment
@@ -250,12 +181,7 @@ class AcerConfig:
     intensity: IntensitySchedule = LinearRamp(min_capacity=1000)
     max_episodes: int = 2000
     num_env_steps: int = 100_000
-    fixed_point: FixedPointSettings = FixedPointSettings()
-    flat_params: bool = True
-    gradient_from: str = "auto"
     step_rule: StepRule = DEFAULT_STEP_RULE
-    contraction: str = "dot"
-    replay_unroll: int = 1
 
     def __post_init__(self):
         if not isinstance(self.env, Environment):
@@ -264,13 +190,7 @@ class AcerConfig:
             raise ValueError(f"env.action_space unsupported: {self.env.action_space}")
         if not isinstance(self.hparams, AcerHParams):
             raise ValueError(f"hparams must be AcerHParams, got {type(self.hparams)}")
-        for name in (
-            "actor_hidden",
-            "critic_hidden",
-            "buffer_size",
-            "max_episodes",
-            "replay_unroll",
-        ):
+        for name in ("actor_hidden", "critic_hidden", "buffer_size", "max_episodes"):
             _check_int(name, getattr(self, name), minimum=1)
         for name in ("k_max", "comp_steps", "num_env_steps"):
             _check_int(name, getattr(self, name), minimum=0)
@@ -278,27 +198,12 @@ class AcerConfig:
             raise ValueError(
                 f"activation must be one of {ACTIVATIONS}, got {self.activation!r}"
             )
-        if not isinstance(self.flat_params, bool):
-            raise ValueError(f"flat_params must be a bool, got {self.flat_params!r}")
-        if self.gradient_from not in GRADIENT_FROM:
-            raise ValueError(
-                f"gradient_from must be one of {GRADIENT_FROM},"
-                f" got {self.gradient_from!r}"
-            )
-        if self.gradient_from == "explicit" and not self.flat_params:
-            raise ValueError("gradient_from='explicit' needs flat_params=True")
-        if self.contraction not in CONTRACTIONS:
-            raise ValueError(
-                f"contraction must be one of {CONTRACTIONS}, got {self.contraction!r}"
-            )
         if not 0.0 < self.k_tail < 1.0:
             raise ValueError(f"k_tail must lie in (0, 1), got {self.k_tail}")
         if not isinstance(self.intensity, IntensitySchedule):
             raise ValueError(
                 f"intensity must be an IntensitySchedule: {self.intensity}"
             )
-        if not isinstance(self.fixed_point, FixedPointSettings):
-            raise ValueError("fixed_point must be FixedPointSettings")
         if not isinstance(self.step_rule, StepRule):
             raise ValueError(
                 "step_rule must be a StepRule, e.g. FixedPointRule() or"
@@ -317,6 +222,8 @@ class AcerConfig:
 
 
 # (field, lower, upper, lower inclusive, upper inclusive); None = unbounded.
+# The fixed-point modules' leaves are checked by their own class, the
+# mixture rule's ``rule_index`` by that rule.
 _LEAF_RANGES = {
     "gamma": (0.0, 1.0, True, True),
     "alpha": (0.0, 1.0, True, True),
@@ -324,30 +231,55 @@ _LEAF_RANGES = {
     "b": (1.0, None, False, False),
     "actor_step_size": (0.0, None, False, False),
     "critic_step_size": (0.0, None, False, False),
-    "fp_alpha0_actor": (0.0, None, False, False),
-    "fp_alpha0_critic": (0.0, None, False, False),
-    "fp_alpha1": (0.0, 1.0, True, False),
-    "fp_alpha2": (0.0, 1.0, False, True),
-    "fp_kappa0": (0.0, None, False, False),
-    "fp_initial_step_size": (0.0, None, False, False),
     "temperature": (0.0, None, False, False),
     "sigma": (0.0, None, False, False),
     "penalty_coef": (0.0, None, True, False),
     "penalty_bound": (0.0, None, True, False),
-    "rule_index": (0.0, None, True, False),
 }
+_FIXED_POINT_FIELDS = ("actor_fixed_point", "critic_fixed_point")
+
+
+def _check_range(name: str, arr: np.ndarray, value: Any) -> None:
+    lo, hi, lo_inc, hi_inc = _LEAF_RANGES[name]
+    bad = np.zeros(arr.shape, bool)
+    if lo is not None:
+        bad |= (arr < lo) if lo_inc else (arr <= lo)
+    if hi is not None:
+        bad |= (arr > hi) if hi_inc else (arr >= hi)
+    if np.any(bad):
+        lb = ("[" if lo_inc else "(") + f"{lo}"
+        ub = f"{hi if hi is not None else 'inf'}" + ("]" if hi_inc else ")")
+        raise ValueError(f"{name} must lie in {lb}, {ub}, got {value}")
+
+
+def _check_fixed_point(name: str, hp: FixedPointHyperParams) -> None:
+    """Each learner's module through :func:`acerjax.optim.check_hyperparams`."""
+    leaves = {
+        f.name: np.asarray(getattr(hp, f.name), np.float64).reshape(-1)
+        for f in dataclasses.fields(hp)
+        if f.metadata.get("pytree_node", True)
+    }
+    for i in range(max(len(v) for v in leaves.values())):
+        one = hp.replace(**{k: float(v[i % len(v)]) for k, v in leaves.items()})
+        try:
+            check_hyperparams(one)
+        except ValueError as err:
+            raise ValueError(f"{name}.{err}") from None
 
 
 def validate_hparams(config: AcerConfig, hparams: AcerHParams) -> None:
     """Check a (possibly batched) ``AcerHParams`` on the host.
 
     Every leaf must be finite and in range (γ, α ∈ [0, 1]; ρ ∈ [0, 1); b > 1;
-    positive step-sizes, α₀, κ₀, β₀, τ, σ; ``use_fixed_point`` ∈ {0, 1}), all
-    leaves of a batch must share one shape, and the window must satisfy
+    positive step-sizes, τ, σ; ``use_fixed_point`` ∈ {0, 1}); each
+    learner's fixed-point modules must pass
+    :func:`acerjax.optim.check_hyperparams`, and the step rule's own leaves
+    its :meth:`~acerjax.acer.step_rules.StepRule.validate`; all leaves of a
+    batch must share one shape, and the window must satisfy
     ρ^(k_max+1) < ``config.k_tail`` for every learner.
 
     Args:
-      config: the static config (for ``k_max`` and ``k_tail``).
+      config: the static config (for ``k_max``, ``k_tail`` and ``step_rule``).
       hparams: scalars or ``[B]`` leaves; must be concrete (not traced).
 
     Returns:
@@ -357,8 +289,8 @@ def validate_hparams(config: AcerConfig, hparams: AcerHParams) -> None:
       ValueError: naming the first offending field.
 
     Example:
-      >>> import types  # validation reads only config.k_max and config.k_tail
-      >>> static = types.SimpleNamespace(k_max=41, k_tail=1e-4)
+      >>> import types  # validation reads only k_max, k_tail and step_rule
+      >>> static = types.SimpleNamespace(k_max=41, k_tail=1e-4, step_rule=None)
       >>> validate_hparams(static, AcerHParams(rho=0.8))
       >>> validate_hparams(static, AcerHParams(rho=0.9))
       Traceback (most recent call last):
@@ -369,39 +301,25 @@ def validate_hparams(config: AcerConfig, hparams: AcerHParams) -> None:
       Wawrzyński & Tanwani (2013), eq. (8), Sections 6.1.3 and 6.2.3.
     """
     shapes = set()
-    for f in dataclasses.fields(hparams):
-        value = getattr(hparams, f.name)
+    for path, value in jax.tree_util.tree_flatten_with_path(hparams)[0]:
+        name = ".".join(getattr(k, "name", str(k)) for k in path)
         if isinstance(value, jax.core.Tracer):
-            raise ValueError(f"{f.name} is traced: validate concrete hparams")
+            raise ValueError(f"{name} is traced: validate concrete hparams")
         arr = np.asarray(value, dtype=np.float64)
         shapes.add(arr.shape)
         if not np.all(np.isfinite(arr)):
-            raise ValueError(f"{f.name} must be finite, got {value}")
-        if f.name == "use_fixed_point":
+            raise ValueError(f"{name} must be finite, got {value}")
+        if name == "use_fixed_point":
             if not np.all((arr == 0) | (arr == 1)):
                 raise ValueError(f"use_fixed_point must be 0/1 or bool, got {value}")
-            continue
-        lo, hi, lo_inc, hi_inc = _LEAF_RANGES[f.name]
-        bad = np.zeros(arr.shape, bool)
-        if lo is not None:
-            bad |= (arr < lo) if lo_inc else (arr <= lo)
-        if hi is not None:
-            bad |= (arr > hi) if hi_inc else (arr >= hi)
-        if np.any(bad):
-            lb = ("[" if lo_inc else "(") + f"{lo}"
-            ub = f"{hi if hi is not None else 'inf'}" + ("]" if hi_inc else ")")
-            raise ValueError(f"{f.name} must lie in {lb}, {ub}, got {value}")
-    index = np.asarray(hparams.rule_index, np.float64)
-    if np.any(index != np.round(index)):
-        raise ValueError(f"rule_index must be an integer, got {hparams.rule_index}")
-    methods = getattr(getattr(config, "step_rule", None), "names", None)
-    if methods is not None and np.any(index >= len(methods)):
-        raise ValueError(
-            f"rule_index must be < {len(methods)} (the step rule's methods"
-            f" {tuple(methods)}), got {hparams.rule_index}"
-        )
+        elif name in _LEAF_RANGES:
+            _check_range(name, arr, value)
     if len(shapes) > 1:
         raise ValueError(f"hparams leaves have different shapes: {sorted(shapes)}")
+    for name in _FIXED_POINT_FIELDS:
+        _check_fixed_point(name, getattr(hparams, name))
+    if config.step_rule is not None:
+        config.step_rule.validate(hparams)
     rho_max = float(np.max(np.asarray(hparams.rho, np.float64)))
     if rho_max ** (config.k_max + 1) >= config.k_tail:
         need = k_max_for_tail(rho_max, config.k_tail)

@@ -8,11 +8,13 @@ gradient by the same scalar
 
     φ̂ᵢ = ∇_θ ln π(aᵢ; sᵢ, θ) · z   (eq. 8),     ψ̂ᵢ = ∇_ν V̄(sᵢ; ν) · z   (eq. 9).
 
-The sum runs over a fixed window of W = K_max + 1 tuples starting at i, with
-masks: it stops at the first tuple after which the trajectory cannot continue
-(end of episode, newest tuple in the database) and at the window's end.
-A terminal s_{j+1} has value 0; a time-limit cut bootstraps from V̄(s_{j+1})
-and stops.
+The sum runs over the window of tuples i, i+1, … (at most W = K_max + 1),
+with masks: it stops at the first tuple after which the trajectory cannot
+continue (end of episode, newest tuple in the database), after tuple K and at
+the window's end. A terminal s_{j+1} has value 0; a time-limit cut bootstraps
+from V̄(s_{j+1}) and stops. :func:`accumulate_coefficient` adds a block of
+rows to a partial sum, so a replay step evaluates the networks only on the
+rows it needs (:mod:`acerjax.acer.replay_step`).
 
 **Bias of the window.** K is clipped at K_max: the estimate equals the paper's
 except when K > K_max, an event of probability ρ^(K_max+1) (< 10⁻⁴ for the
@@ -21,6 +23,8 @@ terms k > K_max — each weighted by α^k ≤ α^(K_max+1) — are dropped.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -100,6 +104,98 @@ def prefix_sum(x: ArrayLike) -> jax.Array:
     return jnp.sum(jnp.where(lower, x[..., None, :], 0), axis=-1)
 
 
+class CoefficientSum(NamedTuple):
+    """A partial sum of z over the first rows of a window (carried block to block).
+
+    Attributes:
+      z: ``[...]`` Σ α^k d_k min{Π_{j≤k} ratio_j, b} over the rows so far.
+      log_prod: ``[...]`` Σ ln ratio_j over the rows so far (the running
+        product of the importance ratios, as a logarithm).
+      alive: bool ``[]``, no row so far ended the trajectory: the next row
+        may still count.
+    """
+
+    z: jax.Array
+    log_prod: jax.Array
+    alive: jax.Array
+
+    @classmethod
+    def empty(cls, shape: tuple[int, ...] = ()) -> CoefficientSum:
+        """The sum over no rows."""
+        zeros = jnp.zeros(shape, jnp.float32)
+        return cls(z=zeros, log_prod=zeros, alive=jnp.bool_(True))
+
+
+def accumulate_coefficient(
+    acc: CoefficientSum,
+    start: ArrayLike,
+    rewards: ArrayLike,
+    values: ArrayLike,
+    next_values: ArrayLike,
+    log_ratios: ArrayLike,
+    terminated: ArrayLike,
+    ended: ArrayLike,
+    K: ArrayLike,
+    *,
+    gamma: ArrayLike,
+    alpha: ArrayLike,
+    b: ArrayLike,
+) -> CoefficientSum:
+    """Add rows ``start … start + B − 1`` of a window to a partial sum of z.
+
+    Math:
+      row k = start + j counts iff k ≤ K and no earlier row ended the
+      trajectory (the row that ends it still counts); it adds
+      α^k (r_k + γ (1 − terminated_k) V̄'_k − V̄_k) · min{exp(Σ_{j≤k} ln ratio_j), b}.
+      The product is kept as a sum of logarithms, which neither overflows nor
+      turns into inf · 0 = NaN when some ratios are huge and others tiny.
+
+    Args:
+      acc: the sum over rows ``0 … start − 1`` (:meth:`CoefficientSum.empty`
+        for ``start = 0``).
+      start: int scalar, the window row of this block's first row.
+      rewards, terminated, ended: ``[B]`` of the block's rows.
+      values, next_values: ``[..., B]``, V̄(s_k), V̄(s_{k+1}) (leading axes:
+        points of the critic).
+      log_ratios: ``[..., B]``, ln π(a_k; s_k, θ) − ln π_k (leading axes:
+        points of the actor; broadcast against ``values``).
+      K: int scalar, the drawn truncation.
+      gamma, alpha, b: γ, α and the bound b > 1.
+
+    Returns:
+      The sum over rows ``0 … start + B − 1`` (stop-gradient).
+
+    References:
+      Wawrzyński & Tanwani (2013), eqs. (8) and (9).
+    """
+    rewards, values, next_values, log_ratios = (
+        jax.lax.stop_gradient(jnp.asarray(x, jnp.float32))
+        for x in (rewards, values, next_values, log_ratios)
+    )
+    terminated = jnp.asarray(terminated, bool)
+    ended = jnp.asarray(ended, bool)
+    (block,) = rewards.shape
+    j = jnp.arange(block)
+    k = jnp.asarray(start, jnp.int32) + j
+    # Row j counts iff j ≤ the block's first ended row (one min-reduction, not
+    # a cumsum) and the rows before the block left the trajectory alive.
+    first_end = jnp.min(jnp.where(ended, j, block))
+    include = acc.alive & (k <= K) & (j <= first_end)
+    d = rewards + gamma * jnp.where(terminated, 0.0, next_values) - values
+    # Σ ln ratios over the included rows only: excluded (possibly stale)
+    # entries must not leak into the product.
+    log_ratios = jnp.where(include, log_ratios, 0.0)
+    log_prod = acc.log_prod[..., None] + prefix_sum(log_ratios)
+    weight = jnp.exp(jnp.minimum(log_prod, jnp.log(b)))
+    discount = jnp.asarray(alpha, jnp.float32) ** k
+    terms = jnp.where(include, discount * d * weight, 0.0)
+    return CoefficientSum(
+        z=jax.lax.stop_gradient(acc.z + jnp.sum(terms, axis=-1)),
+        log_prod=jax.lax.stop_gradient(log_prod[..., -1]),
+        alive=acc.alive & (first_end == block),
+    )
+
+
 def coefficient_from_log_ratios(
     rewards: ArrayLike,
     values: ArrayLike,
@@ -115,9 +211,7 @@ def coefficient_from_log_ratios(
 ) -> jax.Array:
     """:func:`randomized_truncated_coefficient` with ratios given as logarithms.
 
-    The learner calls this form: the truncated product min{Π ratios, b} is
-    computed as exp(min{Σ ln ratios, ln b}), which neither overflows nor turns
-    into inf · 0 = NaN when some density ratios are huge and others tiny.
+    The whole window as one block of :func:`accumulate_coefficient`.
 
     Args:
       rewards, values, next_values, terminated, ended, K, gamma, alpha, b: as
@@ -127,26 +221,21 @@ def coefficient_from_log_ratios(
     Returns:
       z, a float32 scalar (stop-gradient).
     """
-    rewards, values, next_values, log_ratios = (
-        jax.lax.stop_gradient(jnp.asarray(x, jnp.float32))
-        for x in (rewards, values, next_values, log_ratios)
+    acc = accumulate_coefficient(
+        CoefficientSum.empty(),
+        0,
+        rewards,
+        values,
+        next_values,
+        log_ratios,
+        terminated,
+        ended,
+        K,
+        gamma=gamma,
+        alpha=alpha,
+        b=b,
     )
-    terminated = jnp.asarray(terminated, bool)
-    ended = jnp.asarray(ended, bool)
-    (w,) = rewards.shape
-    k = jnp.arange(w)
-    # Tuple k is summed iff k ≤ K and no tuple before k ended the trajectory,
-    # i.e. k ≤ the first ended index (one min-reduction, not a cumsum).
-    first_end = jnp.min(jnp.where(ended, k, w))
-    include = (k <= K) & (k <= first_end)
-    d = rewards + gamma * jnp.where(terminated, 0.0, next_values) - values
-    # Σ ln ratios over the included prefix only: excluded (possibly stale)
-    # entries must not leak into the product through the prefix sum.
-    log_prod = prefix_sum(jnp.where(include, log_ratios, 0.0))
-    weight = jnp.exp(jnp.minimum(log_prod, jnp.log(b)))
-    discount = jnp.asarray(alpha, jnp.float32) ** k
-    terms = jnp.where(include, discount * d * weight, 0.0)
-    return jax.lax.stop_gradient(jnp.sum(terms))
+    return acc.z
 
 
 def randomized_truncated_coefficient(

@@ -23,8 +23,6 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from acerjax.acer.perceptron import FlatPerceptron
-
 _ACTIVATIONS = {"tanh": jnp.tanh, "logistic": jax.nn.sigmoid}
 
 
@@ -84,11 +82,11 @@ def make_mlp(hidden: int, out: int, activation: str = "tanh") -> MLP:
 class FlatLayout:
     """Where each leaf of a parameter pytree lives in one flat vector ``[P]``.
 
-    A learner keeps each network's parameters as one vector so that every
-    whole-state operation — the fixed-point module's reductions and updates,
-    the fault-isolation and masking selects, stacking θ with θ* — is one
-    array operation instead of one per leaf. On a GPU, where a replay step is
-    bound by kernel launches, that is most of the fixed-point method's cost.
+    A learner keeps each network's parameters as one vector: the gradient
+    estimates and the fixed-point states are then vectors ``[P]`` too, and
+    every whole-state operation (the fixed-point module's reductions and
+    updates, the fault-isolation and masking selects, stacking θ with θ*) is
+    one array operation instead of one per leaf.
 
     Attributes:
       treedef: the structure of the (flax) parameter tree.
@@ -128,15 +126,13 @@ class FlatLayout:
 class AcerNetworks:
     """Actor μ(s; θ) ``[O] -> [A]`` and critic V̄(s; ν) ``[O] -> []``.
 
-    With ``flat_params`` (the learner's default) each network's parameters
-    are one vector ``[P]`` (:class:`FlatLayout`); ``actor_tree`` /
-    ``critic_tree`` give back the flax trees for inspection.
+    Each network's parameters are one vector ``[P]`` (:class:`FlatLayout`);
+    ``actor_tree`` / ``critic_tree`` give back the flax trees.
     """
 
     actor: MLP
     critic: MLP
     observation_size: int
-    flat_params: bool = False
 
     def _layouts(self) -> tuple[FlatLayout, FlatLayout]:
         key = jax.random.key(0)
@@ -146,51 +142,28 @@ class AcerNetworks:
             FlatLayout.of(jax.eval_shape(self.critic.init, key, dummy)),
         )
 
-    def init(self, key: jax.Array) -> tuple[Any, Any]:
-        """``(actor_params, critic_params)`` from one key (one split per network)."""
+    def init(self, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """``(θ [P_A], ν [P_C])`` from one key (one split per network)."""
         key_actor, key_critic = jax.random.split(key)
         dummy = jnp.zeros((self.observation_size,), jnp.float32)
         actor = self.actor.init(key_actor, dummy)
         critic = self.critic.init(key_critic, dummy)
-        if not self.flat_params:
-            return actor, critic
         actor_layout, critic_layout = self._layouts()
         return actor_layout.ravel(actor), critic_layout.ravel(critic)
 
-    def perceptrons(
-        self, contraction: str = "dot"
-    ) -> tuple[FlatPerceptron, FlatPerceptron]:
-        """The actor's and the critic's :class:`FlatPerceptron` (flat layout only).
+    def actor_tree(self, params: jax.Array) -> Any:
+        """θ ``[P_A]`` as the flax parameter tree."""
+        return self._layouts()[0].unravel(params)
 
-        Their explicit forward and backward work on the same flat vectors as
-        ``actor_apply`` / ``critic_apply`` (the replay step's
-        ``gradient_from="explicit"``).
-        """
-        if not self.flat_params:
-            raise ValueError("perceptrons() needs flat_params=True")
-        actor_layout, critic_layout = self._layouts()
-        return (
-            FlatPerceptron.from_layout(
-                actor_layout, self.actor.activation, contraction
-            ),
-            FlatPerceptron.from_layout(
-                critic_layout, self.critic.activation, contraction
-            ),
-        )
+    def critic_tree(self, params: jax.Array) -> Any:
+        """ν ``[P_C]`` as the flax parameter tree."""
+        return self._layouts()[1].unravel(params)
 
-    def actor_tree(self, params: Any) -> Any:
-        """θ as the flax parameter tree (identity unless ``flat_params``)."""
-        return self._layouts()[0].unravel(params) if self.flat_params else params
-
-    def critic_tree(self, params: Any) -> Any:
-        """ν as the flax parameter tree (identity unless ``flat_params``)."""
-        return self._layouts()[1].unravel(params) if self.flat_params else params
-
-    def actor_apply(self, params: Any, obs: ArrayLike) -> jax.Array:
+    def actor_apply(self, params: jax.Array, obs: ArrayLike) -> jax.Array:
         """μ(s; θ): ``[..., O] -> [..., A]``."""
         return self.actor.apply(self.actor_tree(params), obs)
 
-    def critic_apply(self, params: Any, obs: ArrayLike) -> jax.Array:
+    def critic_apply(self, params: jax.Array, obs: ArrayLike) -> jax.Array:
         """V̄(s; ν): ``[..., O] -> [...]``."""
         return self.critic.apply(self.critic_tree(params), obs)[..., 0]
 
@@ -202,7 +175,6 @@ def make_acer_networks(
     actor_hidden: int,
     critic_hidden: int,
     activation: str = "tanh",
-    flat_params: bool = False,
 ) -> AcerNetworks:
     """Actor and critic perceptrons from the one :func:`make_mlp` factory.
 
@@ -212,7 +184,6 @@ def make_acer_networks(
       actor_hidden: N_A.
       critic_hidden: N_C.
       activation: ``"tanh"`` or ``"logistic"``.
-      flat_params: keep each network's parameters as one vector ``[P]``.
 
     Returns:
       :class:`AcerNetworks`.
@@ -230,5 +201,4 @@ def make_acer_networks(
         actor=make_mlp(actor_hidden, action_size, activation),
         critic=make_mlp(critic_hidden, 1, activation),
         observation_size=observation_size,
-        flat_params=flat_params,
     )

@@ -1,4 +1,4 @@
-"""The paper's settings for the octopus arm and the half-cheetah (spec §4)."""
+"""The paper's settings for the octopus arm and the half-cheetah (Section 6)."""
 
 from __future__ import annotations
 
@@ -7,10 +7,11 @@ from typing import Any
 from acerjax.acer.config import AcerConfig, AcerHParams, k_max_for_tail
 from acerjax.acer.intensity import LinearRamp
 from acerjax.envs.base import Environment
+from acerjax.optim import FixedPointHyperParams
 
 
 def octopus_preset(env: Environment | None = None, **overrides: Any) -> AcerConfig:
-    """The octopus-arm setting of Section 6.1.3 (spec §4).
+    """The octopus-arm setting of Section 6.1.3.
 
     N_A = 50, N_C = 100, γ = α = 0.98, ρ = 0.8, b = 2, N = 10⁴, min_capacity =
     1000, comp_steps = 100, α₀ = 0.2 / 0.3, softmax over μ/10 with penalty
@@ -35,8 +36,8 @@ def octopus_preset(env: Environment | None = None, **overrides: Any) -> AcerConf
         use_fixed_point=True,
         actor_step_size=1e-3,
         critic_step_size=1e-3,
-        fp_alpha0_actor=0.2,
-        fp_alpha0_critic=0.3,
+        actor_fixed_point=FixedPointHyperParams(alpha0=0.2),
+        critic_fixed_point=FixedPointHyperParams(alpha0=0.3),
         temperature=10.0,
         penalty_coef=1.0,
         penalty_bound=20.0,
@@ -87,8 +88,8 @@ def half_cheetah_preset(env: Environment | None = None, **overrides: Any) -> Ace
         use_fixed_point=True,
         actor_step_size=1e-5,
         critic_step_size=1e-5,
-        fp_alpha0_actor=0.2,
-        fp_alpha0_critic=0.3,
+        actor_fixed_point=FixedPointHyperParams(alpha0=0.2),
+        critic_fixed_point=FixedPointHyperParams(alpha0=0.3),
         sigma=5.0 / 30.0,
         penalty_coef=1e-3 * 30.0**2,
         penalty_bound=1.0,

@@ -6,9 +6,9 @@ same (i, K), forms
     actor:  g  = −φ̂ᵢ(θ, ν)  + ∇l(sᵢ, θ),     g* = −φ̂ᵢ(θ*, ν) + ∇l(sᵢ, θ*)
     critic: g  = −ψ̂ᵢ(θ', ν),                 g* = −ψ̂ᵢ(θ', ν*)
 
-where θ' is the actor after its update (actor first, Algorithm 4), θ* and ν*
-the anchors of the two fixed-point modules, φ̂ = ∇ ln π(aᵢ; sᵢ, ·) z and
-ψ̂ = ∇V̄(sᵢ; ·) z (eqs. 8, 9). A fixed-point learner hands (g, g*) to its
+where θ' is the actor after its update (actor first, Algorithm 4 lines 8–11),
+θ* and ν* the anchors of the two fixed-point modules, φ̂ = ∇ ln π(aᵢ; sᵢ, ·) z
+and ψ̂ = ∇V̄(sᵢ; ·) z (eqs. 8, 9). A fixed-point learner hands (g, g*) to its
 ``acerjax.optim.fixed_point`` module; a constant learner takes θ − β g and
 ignores g*. With the default step rule (:class:`~acerjax.acer.step_rules.
 FixedPointRule`) that choice is a numeric leaf per learner
@@ -18,21 +18,15 @@ program. An :class:`~acerjax.acer.step_rules.OptaxRule` (Adam, prodigy, …)
 needs no anchor: each network is evaluated at θ alone and g goes to the optax
 method.
 
-Kernel budget (the GPU runs this launch-bound): one gather for the window;
-the actor at (θ, θ*) in one batched forward ``[2, W, A]``; the critic at
-(ν, ν*) on ``[2, 2W]`` states (s and s′ of the window) in one forward, shared
-by the actor's estimate (ν part) and the critic's two estimates; one actor
-forward at θ' for the critic's importance ratios. The gradients need only the
-sampled tuple (z is a constant). ``gradient_from="sample"`` takes them from a
-VJP of a one-state forward at the pair of points (least arithmetic: two tiny
-forwards more, but no backward over the window — best on a CPU);
-``"window"`` from the VJP of the window forwards above with the cotangent on
-row 0 (W× the backward arithmetic, which a GPU does not notice, and two
-forwards' kernels fewer); ``"explicit"`` (flat parameters) from the
-perceptron's own backward at row 0, fed by the hidden units the window
-forwards kept (:mod:`acerjax.acer.perceptron`): no extra forward and a
-one-state backward, a few fused outer products written straight into the
-flat gradient.
+**The window, as far as it counts.** z sums over the tuples i, i+1, … up to
+K (and the first episode end), at most K_max + 1 of them; K has mean
+ρ/(1 − ρ) (4 for ρ = 0.8) against K_max = 41. The networks are therefore
+evaluated on blocks of ``window_block`` consecutive tuples in a
+``lax.while_loop`` that stops after the block holding row K or an episode
+end (:func:`acerjax.acer.estimators.accumulate_coefficient` carries the
+partial sum). Under ``vmap`` the loop runs until every learner of the batch
+is done; a learner that is done keeps its sum. The gradients need only the
+sampled tuple (z is a constant): a VJP of a one-state forward at the points.
 """
 
 from __future__ import annotations
@@ -46,14 +40,20 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from acerjax.acer.config import AcerHParams, FixedPointSettings
-from acerjax.acer.estimators import coefficient_from_log_ratios, truncation_from_bits
+from acerjax.acer.config import AcerHParams
+from acerjax.acer.estimators import (
+    CoefficientSum,
+    accumulate_coefficient,
+    truncation_from_bits,
+)
 from acerjax.acer.faults import tree_where
 from acerjax.acer.networks import AcerNetworks
-from acerjax.acer.perceptron import CONTRACTIONS
 from acerjax.acer.policies import Policy
 from acerjax.acer.replay import ReplayBuffer, offset_from_bits, read_window
 from acerjax.acer.step_rules import DEFAULT_STEP_RULE, StepRule
+
+WINDOW_BLOCK = 8
+"""Window rows per block (``docs/bench_replay.md`` compares block sizes)."""
 
 
 @struct.dataclass
@@ -61,9 +61,9 @@ class AgentState:
     """Parameters and step-rule states of one learner.
 
     Attributes:
-      actor_params: θ, the current actor (the one that acts, unless the step
-        rule says otherwise: ``StepRule.acting_params``).
-      critic_params: ν, the current critic.
+      actor_params: θ ``[P_A]``, the current actor (the one that acts, unless
+        the step rule says otherwise: ``StepRule.acting_params``).
+      critic_params: ν ``[P_C]``, the current critic.
       actor_opt: the actor's step-rule state: for the default
         :class:`acerjax.acer.step_rules.FixedPointRule` a
         :class:`acerjax.optim.FixedPointState` (anchor θ*, step-size β_θ, …);
@@ -97,36 +97,32 @@ class ReplayInfo:
 
 
 def make_optimizers(
-    hparams: AcerHParams,
-    settings: FixedPointSettings,
-    rule: StepRule = DEFAULT_STEP_RULE,
+    hparams: AcerHParams, rule: StepRule = DEFAULT_STEP_RULE
 ) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:
     """The actor's and the critic's transforms of ``rule``.
 
-    By default the two fixed-point modules (Algorithm 4, lines 2–3); for an
+    By default the two fixed-point modules (Algorithm 4, lines 2–3) with
+    ``hparams.actor_fixed_point`` / ``critic_fixed_point``; for an
     ``OptaxRule`` its optax method with learning rate ``actor_step_size`` /
     ``critic_step_size``.
 
     Args:
-      hparams: leaves α₀ (actor, critic), α₁, α₂, κ₀, β₀, step-sizes (may be
-        traced).
-      settings: static fixed-point options (h̄ rule, k₀, n_min, …).
+      hparams: one learner's leaves (may be traced).
       rule: the step rule (:mod:`acerjax.acer.step_rules`).
 
     Returns:
       ``(actor_tx, critic_tx)``.
 
     References:
-      Wawrzyński & Tanwani (2013), Algorithm 4; spec §2–3.
+      Wawrzyński & Tanwani (2013), Algorithm 4; ``docs/fixed_point.md``.
     """
-    return rule.transforms(hparams, settings)
+    return rule.transforms(hparams)
 
 
 def agent_init(
     networks: AcerNetworks,
     key: jax.Array,
     hparams: AcerHParams,
-    settings: FixedPointSettings,
     rule: StepRule = DEFAULT_STEP_RULE,
 ) -> AgentState:
     """Random θ₀, ν₀ and the step rule's states at them.
@@ -137,7 +133,7 @@ def agent_init(
     ``tx.init(ν₀)``.
     """
     actor_params, critic_params = networks.init(key)
-    actor_tx, critic_tx = make_optimizers(hparams, settings, rule)
+    actor_tx, critic_tx = make_optimizers(hparams, rule)
     return AgentState(
         actor_params=actor_params,
         critic_params=critic_params,
@@ -165,35 +161,10 @@ def replay_bits(key: jax.Array, num_steps: int | None = None) -> jax.Array:
     Row ``[index bits, K bits]`` (:func:`acerjax.acer.replay.offset_from_bits`,
     :func:`acerjax.acer.estimators.truncation_from_bits`). The learner draws
     the bits of all ``comp_steps`` replay steps of an environment step with
-    one call: one random-number kernel instead of several per replay step,
-    which on a GPU are sequential launches.
+    one call.
     """
     shape = (2,) if num_steps is None else (num_steps, 2)
     return jax.random.bits(key, shape, jnp.uint32)
-
-
-def _pair(a: Any, b: Any) -> Any:
-    """Stack two pytrees of one structure along a new leading axis ``[2]``.
-
-    Written as a select on the new axis rather than ``jnp.stack``: the same
-    values, but elementwise, so XLA fuses it into the forward that reads the
-    pair, where a stack is a concatenation kernel of its own.
-    """
-
-    def pair(x, y):
-        first = jnp.arange(2).reshape((2,) + (1,) * jnp.ndim(x)) == 0
-        return jnp.where(first, x, y)
-
-    return jax.tree.map(pair, a, b)
-
-
-def _unpair(tree: Any) -> tuple[Any, Any]:
-    return jax.tree.map(lambda x: x[0], tree), jax.tree.map(lambda x: x[1], tree)
-
-
-def _apply_rule(rule, tx, params, opt_state, grads, grads_at_anchor, step_size, use_fp):
-    """``rule``'s step: by default fixed point or θ − βg, selected by ``use_fp``."""
-    return rule.update(tx, params, opt_state, grads, grads_at_anchor, step_size, use_fp)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -203,41 +174,99 @@ class ReplayStepSpec:
     Attributes:
       networks: actor and critic.
       policy: the actor's distribution.
-      k_max: K is clipped here; the window holds ``k_max + 1`` tuples.
-      fixed_point: static fixed-point options.
-      gradient_from: ``"sample"`` (VJP of a one-state forward at sᵢ),
-        ``"window"`` (VJP of the window forward, cotangent on row 0) or
-        ``"explicit"`` (the perceptron's backward at row 0 from the window
-        forward's hidden units, :mod:`acerjax.acer.perceptron`; flat
-        parameters only); see :class:`acerjax.acer.AcerConfig`.
+      k_max: K is clipped here; the window holds at most ``k_max + 1`` tuples.
       step_rule: how θ and ν move given g (and g* if the rule has an
         anchor); :mod:`acerjax.acer.step_rules`.
-      contraction: the explicit perceptron's layers as matmuls (``"dot"``)
-        or as summed broadcast products (``"reduce"``); ``"explicit"`` only.
+      window_block: window rows the networks are evaluated on per loop
+        iteration (same z for every value up to rounding).
     """
 
     networks: AcerNetworks
     policy: Policy
     k_max: int
-    fixed_point: FixedPointSettings
-    gradient_from: str = "sample"
     step_rule: StepRule = DEFAULT_STEP_RULE
-    contraction: str = "dot"
+    window_block: int = WINDOW_BLOCK
 
     def __post_init__(self):
-        if self.gradient_from not in ("sample", "window", "explicit"):
-            raise ValueError(
-                "gradient_from must be 'sample', 'window' or 'explicit',"
-                f" got {self.gradient_from!r}"
-            )
-        if self.gradient_from == "explicit" and not self.networks.flat_params:
-            raise ValueError("gradient_from='explicit' needs flat parameters")
-        if self.contraction not in CONTRACTIONS:
-            raise ValueError(
-                f"contraction must be one of {CONTRACTIONS}, got {self.contraction!r}"
-            )
         if not isinstance(self.step_rule, StepRule):
             raise ValueError(f"step_rule must be a StepRule, got {self.step_rule!r}")
+        if isinstance(self.window_block, bool) or not isinstance(
+            self.window_block, int
+        ):
+            raise ValueError(f"window_block must be an int, got {self.window_block!r}")
+        if self.window_block < 1:
+            raise ValueError(f"window_block must be >= 1, got {self.window_block}")
+
+
+def window_coefficient(
+    spec: ReplayStepSpec,
+    buffer: ReplayBuffer,
+    offset: jax.Array,
+    truncation: jax.Array,
+    actor_points: jax.Array,
+    critic_points: jax.Array,
+    hparams: AcerHParams,
+) -> jax.Array:
+    """z of eqs. (8), (9) at pairs of points, over the window rows that count.
+
+    Math:
+      z(θ, ν) = Σ_{k=0}^{K'} α^k d_{i+k}(ν) min{Π_{j≤k} ρ_{i+j}(θ), b},
+      ρ_j(θ) = π(a_j; s_j, θ)/π_j, K' = min(K, first episode end), for each
+      actor point θ and critic point ν (one of the two sets has one point
+      and is broadcast).
+
+    Blocks of ``spec.window_block`` rows, read from the database one block
+    at a time, until the block that holds row K' has been added.
+
+    Args:
+      spec: networks, policy, block size.
+      buffer: the database.
+      offset: i, the sampled logical index.
+      truncation: K.
+      actor_points: ``[p_a, P_A]`` actor parameters.
+      critic_points: ``[p_c, P_C]`` critic parameters.
+      hparams: γ, α, b and the policy's leaves.
+
+    Returns:
+      ``[max(p_a, p_c)]`` coefficients (constants for the gradients).
+    """
+    nets, policy, block = spec.networks, spec.policy, spec.window_block
+    pp = hparams.policy_params()
+    num_points = max(actor_points.shape[0], critic_points.shape[0])
+
+    def add_block(start, acc):
+        rows = read_window(buffer, offset + start, block)
+        tr = rows.transition
+        mu = jax.vmap(nets.actor_apply, in_axes=(0, None))(actor_points, tr.obs)
+        log_ratios = policy.log_prob(mu, tr.action, pp) - tr.log_prob  # [p_a, B]
+        states = jnp.concatenate([tr.obs, tr.next_obs], axis=0)  # [2B, O]
+        values = jax.vmap(nets.critic_apply, in_axes=(0, None))(critic_points, states)
+        return accumulate_coefficient(
+            acc,
+            start,
+            tr.reward,
+            values[:, :block],
+            values[:, block:],
+            log_ratios,
+            tr.terminated,
+            rows.ended,
+            truncation,
+            gamma=hparams.gamma,
+            alpha=hparams.alpha,
+            b=hparams.b,
+        )
+
+    def more_rows(carry):
+        start, acc = carry
+        return (start <= truncation) & acc.alive
+
+    def next_block(carry):
+        start, acc = carry
+        return start + block, add_block(start, acc)
+
+    init = (jnp.int32(0), CoefficientSum.empty((num_points,)))
+    _, acc = jax.lax.while_loop(more_rows, next_block, init)
+    return acc.z
 
 
 def make_replay_step(
@@ -254,7 +283,7 @@ def make_replay_step(
       with z the randomised truncated coefficient (eqs. 8, 9).
 
     Args:
-      spec: static networks, policy, K_max, fixed-point options.
+      spec: static networks, policy, K_max, step rule.
 
     Returns:
       ``replay_step``; for one learner (unbatched): ``agent`` an
@@ -270,126 +299,49 @@ def make_replay_step(
 
     References:
       Wawrzyński & Tanwani (2013), Algorithm 2 lines 4–10, Algorithm 4 lines
-      6–12, eqs. (8), (9).
+      6–12, eqs. (8), (9); ``docs/algorithm.md``.
     """
-    nets, policy = spec.networks, spec.policy
-    window_length = spec.k_max + 1
-    rule = spec.step_rule
-    # Points per network: (θ, θ*) for an anchored rule, θ alone otherwise
-    # (static: an anchor-free rule's replay step skips the anchor's forwards
-    # and backwards).
-    num_points = 2 if rule.has_anchor else 1
+    nets, policy, rule = spec.networks, spec.policy, spec.step_rule
 
     def points(params, opt_state):
-        """``[num_points, ...]``: the current point, then the anchor if any."""
+        """``[p, P]``: the current point, then the anchor if the rule has one."""
         if rule.has_anchor:
-            return _pair(params, rule.anchor(opt_state))
-        return jax.tree.map(lambda x: x[None], params)
+            return jnp.stack([params, rule.anchor(opt_state)])
+        return params[None]
 
     def split_points(grads):
-        """``(g, g*)`` from ``[num_points, ...]`` gradients (g* None if no anchor)."""
-        if rule.has_anchor:
-            return _unpair(grads)
-        return jax.tree.map(lambda x: x[0], grads), None
-
-    explicit = spec.gradient_from == "explicit"
-    if explicit:
-        actor_net, critic_net = nets.perceptrons(spec.contraction)
+        """``(g, g*)`` from ``[p, P]`` gradients (g* None without an anchor)."""
+        return (grads[0], grads[1]) if rule.has_anchor else (grads[0], None)
 
     def replay_step(agent, buffer, bits, active, hparams):
+        pp = hparams.policy_params()
+        actor_tx, critic_tx = make_optimizers(hparams, rule)
+
+        # --- Line 7: draw i, and K ~ Geom(ρ) for all four estimates (eq. 8).
         offset = offset_from_bits(buffer, bits[0])
         truncation = truncation_from_bits(bits[1], hparams.rho, spec.k_max)
-        window = read_window(buffer, offset, window_length)
-        tr = window.transition
-        pp = hparams.policy_params()
-        w = window_length
-        actor_tx, critic_tx = make_optimizers(hparams, spec.fixed_point, rule)
+        sample = read_window(buffer, offset, 1).transition
+        s_i, a_i = sample.obs[0], sample.action[0]
 
-        def coefficient(values, next_values, log_ratios):
-            return coefficient_from_log_ratios(
-                tr.reward,
-                values,
-                next_values,
-                log_ratios,
-                tr.terminated,
-                window.ended,
-                truncation,
-                gamma=hparams.gamma,
-                alpha=hparams.alpha,
-                b=hparams.b,
+        def window_z(actor_points, critic_points):
+            return window_coefficient(
+                spec, buffer, offset, truncation, actor_points, critic_points, hparams
             )
 
-        from_window = spec.gradient_from == "window"
-        # Cotangent that puts a weight on row 0 (the sampled tuple) only.
-        first_row = jnp.zeros((w,), jnp.float32).at[0].set(1.0)
+        # --- Lines 8–9: the actor. z at θ and θ*, both with the critic ν.
+        thetas = points(agent.actor_params, agent.actor_opt)
+        z_actor = window_z(thetas, agent.critic_params[None])  # [p]
 
-        # --- critic at (ν, ν*) on [s; s′] of the window: one batched forward
-        # [2, 2W], shared by the actor's estimate (ν part) and the critic's.
-        states = jnp.concatenate([tr.obs, tr.next_obs], axis=0)  # [2W, O]
-        # The actor reads the same rows from ``states``: one materialised copy
-        # of the window's observations instead of two (a GPU kernel fewer).
-        # The barrier keeps XLA from folding the slice back into tr.obs.
-        states = jax.lax.optimization_barrier(states)
-        obs = states[:w]  # [W, O], = tr.obs
-        critic_pair = points(agent.critic_params, agent.critic_opt)
+        # g = ∇[−z ln π(aᵢ; sᵢ, ·) + l(sᵢ, ·)] at θ and θ*: a VJP of the
+        # one-state forward (z is a constant).
+        def actor_at_sample(theta):
+            mu = nets.actor_apply(theta, s_i)
+            return policy.log_prob(mu, a_i, pp), policy.penalty(mu, pp)
 
-        def critic_window(q):
-            return jax.vmap(nets.critic_apply, in_axes=(0, None))(q, states)
-
-        if explicit:
-            critic_hidden, values = critic_net.forward(critic_pair, states)
-            values = values[..., 0]  # [2, 2W]; hidden units [2, 2W, N_C]
-        elif from_window:
-            values, critic_window_vjp = jax.vjp(critic_window, critic_pair)
-        else:
-            values = critic_window(critic_pair)  # [2, 2W]
-
-        # --- actor at (θ, θ*) on the window: one batched forward [2, W, A].
-        actor_pair = points(agent.actor_params, agent.actor_opt)
-
-        def actor_window(p):
-            mu = jax.vmap(nets.actor_apply, in_axes=(0, None))(p, tr.obs)
-            log_probs = jax.vmap(lambda m: policy.log_prob(m, tr.action, pp))(mu)
-            penalty = jax.vmap(lambda m: policy.penalty(m[0], pp))(mu)
-            return log_probs, penalty  # [2, W], [2] (penalty at sᵢ)
-
-        if explicit:
-            actor_hidden, mu = actor_net.forward(actor_pair, obs)  # [2, W, ·]
-            log_probs = jax.vmap(lambda m: policy.log_prob(m, tr.action, pp))(mu)
-        elif from_window:
-            (log_probs, _), actor_window_vjp = jax.vjp(actor_window, actor_pair)
-        else:
-            log_probs, _ = actor_window(actor_pair)
-        z_actor = jax.vmap(coefficient, in_axes=(None, None, 0))(
-            values[0, :w], values[0, w:], log_probs - tr.log_prob
-        )  # [2]: at θ and at θ*, both with the current critic ν
-
-        # g = ∇[−z ln π(aᵢ; sᵢ, ·) + l(sᵢ, ·)] at θ and θ* (z is a constant).
-        ones = jnp.ones((num_points,), jnp.float32)
-        if explicit:
-            # ∂/∂μ at sᵢ of −z ln π(aᵢ; μ) + l(μ), then the perceptron's
-            # backward from the window forward's hidden units at row 0.
-            def loss_at_sample(mu_i, z):
-                log_prob = policy.log_prob(mu_i, tr.action[0], pp)
-                return -z * log_prob + policy.penalty(mu_i, pp)
-
-            d_mu = jax.vmap(jax.grad(loss_at_sample))(mu[:, 0], z_actor)
-            actor_grads = actor_net.backward(
-                actor_pair, obs[0], actor_hidden[:, 0], d_mu
-            )
-        elif from_window:
-            (actor_grads,) = actor_window_vjp((-z_actor[:, None] * first_row, ones))
-        else:
-            # Backward over the one state sᵢ only: a VJP of its own forward.
-            def actor_at_sample(p):
-                mu_i = nets.actor_apply(p, tr.obs[0])
-                return policy.log_prob(mu_i, tr.action[0], pp), policy.penalty(mu_i, pp)
-
-            _, actor_vjp = jax.vjp(jax.vmap(actor_at_sample), actor_pair)
-            (actor_grads,) = actor_vjp((-z_actor, ones))
+        _, actor_vjp = jax.vjp(jax.vmap(actor_at_sample), thetas)
+        (actor_grads,) = actor_vjp((-z_actor, jnp.ones_like(z_actor)))
         g, g_anchor = split_points(actor_grads)
-        actor_params, actor_opt = _apply_rule(
-            rule,
+        actor_params, actor_opt = rule.update(
             actor_tx,
             agent.actor_params,
             agent.actor_opt,
@@ -399,31 +351,15 @@ def make_replay_step(
             hparams.use_fixed_point,
         )
 
-        # --- critic with the updated actor θ' (importance ratios under θ').
-        if explicit:
-            mu_new = actor_net.forward(actor_params[None], obs)[1][0]
-        else:
-            mu_new = nets.actor_apply(actor_params, tr.obs)
-        log_ratios_new = policy.log_prob(mu_new, tr.action, pp) - tr.log_prob
-        z_critic = jax.vmap(coefficient, in_axes=(0, 0, None))(
-            values[:, :w], values[:, w:], log_ratios_new
-        )  # [2]: at ν and at ν*
+        # --- Lines 10–11: the critic. z at ν and ν*, with the updated actor θ'.
+        nus = points(agent.critic_params, agent.critic_opt)
+        z_critic = window_z(actor_params[None], nus)  # [p]
+
         # g = ∇[−z V̄(sᵢ; ·)] at ν and ν*.
-        if explicit:
-            critic_grads = critic_net.backward(
-                critic_pair, states[0], critic_hidden[:, 0], -z_critic[:, None]
-            )
-        elif from_window:
-            row0 = jnp.concatenate([first_row, jnp.zeros((w,), jnp.float32)])
-            (critic_grads,) = critic_window_vjp(-z_critic[:, None] * row0)
-        else:
-            _, critic_vjp = jax.vjp(
-                jax.vmap(lambda q: nets.critic_apply(q, tr.obs[0])), critic_pair
-            )
-            (critic_grads,) = critic_vjp(-z_critic)
+        _, critic_vjp = jax.vjp(jax.vmap(lambda nu: nets.critic_apply(nu, s_i)), nus)
+        (critic_grads,) = critic_vjp(-z_critic)
         g, g_anchor = split_points(critic_grads)
-        critic_params, critic_opt = _apply_rule(
-            rule,
+        critic_params, critic_opt = rule.update(
             critic_tx,
             agent.critic_params,
             agent.critic_opt,

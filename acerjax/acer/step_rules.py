@@ -36,17 +36,19 @@ import abc
 import dataclasses
 import types
 from collections.abc import Callable, Mapping
-from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from acerjax.acer.faults import all_finite, no_nan, tree_where
-from acerjax.optim import fixed_point
+from acerjax.optim import FixedPointHyperParams, fixed_point
 
-if TYPE_CHECKING:  # config.py imports this module
-    from acerjax.acer.config import AcerHParams, FixedPointSettings
+# The rules read a learner's ``acerjax.acer.AcerHParams`` (defined in
+# config.py, which imports this module) only through its attributes.
+AcerHParams = Any
 
 Transform = optax.GradientTransformation | optax.GradientTransformationExtraArgs
 
@@ -62,10 +64,16 @@ class StepRule(abc.ABC):
     has_anchor: ClassVar[bool]
 
     @abc.abstractmethod
-    def transforms(
-        self, hparams: AcerHParams, settings: FixedPointSettings
-    ) -> tuple[Transform, Transform]:
+    def transforms(self, hparams: AcerHParams) -> tuple[Transform, Transform]:
         """``(actor_tx, critic_tx)`` for one learner's (maybe traced) leaves."""
+
+    def validate(self, hparams: AcerHParams) -> None:
+        """Check, on the host, the (possibly batched) leaves only this rule reads.
+
+        Raises:
+          ValueError: naming the field.
+        """
+        del hparams
 
     @abc.abstractmethod
     def update(
@@ -128,21 +136,10 @@ class FixedPointRule(StepRule):
 
     has_anchor: ClassVar[bool] = True
 
-    def transforms(self, hparams, settings):
-        common = dict(
-            alpha1=hparams.fp_alpha1,
-            alpha2=hparams.fp_alpha2,
-            initial_step_size=hparams.fp_initial_step_size,
-            k0=settings.k0,
-            kappa0=hparams.fp_kappa0,
-            n_min=settings.n_min,
-            scaling=settings.scaling,
-            hbar_floor=settings.hbar_floor,
-            increment=settings.increment,
-        )
+    def transforms(self, hparams):
         return (
-            fixed_point(hparams.fp_alpha0_actor, **common),
-            fixed_point(hparams.fp_alpha0_critic, **common),
+            _fixed_point_transform(hparams.actor_fixed_point),
+            _fixed_point_transform(hparams.critic_fixed_point),
         )
 
     def update(
@@ -177,6 +174,11 @@ class FixedPointRule(StepRule):
 
     def halvings(self, opt_state):
         return opt_state.num_halvings
+
+
+def _fixed_point_transform(hp: FixedPointHyperParams) -> Transform:
+    """:func:`acerjax.optim.fixed_point` with the hyperparameters ``hp``."""
+    return fixed_point(**{f.name: getattr(hp, f.name) for f in dataclasses.fields(hp)})
 
 
 class OptaxMethod(NamedTuple):
@@ -256,8 +258,8 @@ class OptaxRule(_OptaxStep):
       (u, s) ← tx.update(g, s, θ), θ ← θ + u, with
       tx = ``OPTAX_METHODS[name].make(actor_step_size)`` for the actor and
       ``make(critic_step_size)`` for the critic; g as in Algorithm 2 (the
-      constant rule's gradient). ``use_fixed_point`` and the ``fp_*`` leaves
-      are ignored. No anchor: one point per network per replay step.
+      constant rule's gradient). ``use_fixed_point`` and the fixed-point
+      hyperparameters are ignored. No anchor: one point per network per replay step.
 
     The learner reports the learning-rate leaves as its step-sizes
     (``train/actor_step_size`` …), zero halvings, and, for schedule-free
@@ -273,7 +275,7 @@ class OptaxRule(_OptaxStep):
       >>> rule = OptaxRule("adam")
       >>> rule.has_anchor
       False
-      >>> actor_tx, critic_tx = rule.transforms(AcerHParams(), None)
+      >>> actor_tx, critic_tx = rule.transforms(AcerHParams())
       >>> OptaxRule("adamw")
       Traceback (most recent call last):
       ...
@@ -299,8 +301,7 @@ class OptaxRule(_OptaxStep):
     def method(self) -> OptaxMethod:
         return OPTAX_METHODS[self.name]
 
-    def transforms(self, hparams, settings):
-        del settings
+    def transforms(self, hparams):
         return (
             self.method.make(hparams.actor_step_size),
             self.method.make(hparams.critic_step_size),
@@ -407,9 +408,19 @@ class OptaxMixtureRule(_OptaxStep):
         if len(set(self.names)) != len(self.names):
             raise ValueError(f"step_rule: OptaxMixtureRule names repeat: {self.names}")
 
-    def transforms(self, hparams, settings):
-        del settings
+    def validate(self, hparams):
+        index = np.asarray(hparams.rule_index, np.float64)
+        if np.any(index != np.round(index)) or np.any(index < 0):
+            raise ValueError(
+                f"rule_index must be an integer >= 0, got {hparams.rule_index}"
+            )
+        if np.any(index >= len(self.names)):
+            raise ValueError(
+                f"rule_index must be < {len(self.names)} (the step rule's methods"
+                f" {self.names}), got {hparams.rule_index}"
+            )
 
+    def transforms(self, hparams):
         def mixture(learning_rate):
             txs = tuple(OPTAX_METHODS[n].make(learning_rate) for n in self.names)
             return optax_mixture(txs, hparams.rule_index)

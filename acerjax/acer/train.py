@@ -35,7 +35,6 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from acerjax.acer.carry_packing import scan_with_packed_scalars
 from acerjax.acer.config import (
     AcerConfig,
     AcerHParams,
@@ -166,11 +165,7 @@ class Learner:
         )
         return LearnerState(
             agent=agent_init(
-                self.networks,
-                key_networks,
-                hparams,
-                self.config.fixed_point,
-                self.config.step_rule,
+                self.networks, key_networks, hparams, self.config.step_rule
             ),
             buffer=buffer_init(self.config.buffer_size, layout),
             env_state=env_state,
@@ -322,22 +317,17 @@ class Learner:
         if comp_steps == 0:
             return agent
 
-        # All replay steps' random bits in one draw ([comp_steps, 2]).
         def replay_body(agent, xs):
             j, bits = xs
             agent, _ = self.replay_step(agent, buffer, bits, j < num_replays, hparams)
-            return agent
+            return agent, None
 
         steps = jnp.arange(comp_steps, dtype=jnp.int32)
-        # The fixed-point scalars travel between replay steps as one vector:
-        # one loop buffer instead of ~20, so XLA needs no copy kernels for
-        # them (bit-identical; acerjax.acer.carry_packing).
-        return scan_with_packed_scalars(
-            replay_body,
-            agent,
-            (steps, replay_bits(key, comp_steps)),
-            unroll=min(self.config.replay_unroll, comp_steps),
+        # All replay steps' random bits in one draw ([comp_steps, 2]).
+        agent, _ = jax.lax.scan(
+            replay_body, agent, (steps, replay_bits(key, comp_steps))
         )
+        return agent
 
     def _record(self, state, agent, hparams, reward, done, info):
         """Accumulate the episode; on its end write row ``count`` of the table."""
@@ -419,16 +409,12 @@ def make_learner(config: AcerConfig, env: Environment | None = None) -> Learner:
         actor_hidden=config.actor_hidden,
         critic_hidden=config.critic_hidden,
         activation=config.activation,
-        flat_params=config.flat_params,
     )
     spec = ReplayStepSpec(
         networks=networks,
         policy=policy,
         k_max=config.k_max,
-        fixed_point=config.fixed_point,
-        gradient_from=resolve_gradient_from(config),
         step_rule=config.step_rule,
-        contraction=config.contraction,
     )
     return Learner(
         config=config,
@@ -437,20 +423,6 @@ def make_learner(config: AcerConfig, env: Environment | None = None) -> Learner:
         policy=policy,
         replay_step=make_replay_step(spec),
     )
-
-
-def resolve_gradient_from(config: AcerConfig) -> str:
-    """The replay build that ``config.gradient_from`` names on this backend.
-
-    ``"auto"`` is ``"explicit"`` on the CPU with flat parameters and
-    ``"sample"`` otherwise: the builds measured fastest there
-    (``docs/bench_replay.md``). Any other value is returned as is.
-    """
-    if config.gradient_from != "auto":
-        return config.gradient_from
-    if config.flat_params and jax.default_backend() == "cpu":
-        return "explicit"
-    return "sample"
 
 
 def make_train(config: AcerConfig) -> Callable[..., tuple[LearnerState, Metrics]]:

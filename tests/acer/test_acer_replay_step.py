@@ -22,7 +22,6 @@ from acer_reference import coefficient_loop
 
 from acerjax.acer import (
     AcerHParams,
-    FixedPointSettings,
     ReplayStepSpec,
     Transition,
     TransitionLayout,
@@ -31,43 +30,28 @@ from acerjax.acer import (
     buffer_init,
     canonicalize_hparams,
     make_acer_networks,
-    make_optimizers,
     make_policy,
     make_replay_step,
     replay_bits,
 )
 from acerjax.envs.base import BoxActions, DiscreteActions
+from acerjax.optim import FixedPointHyperParams, fixed_point_step
 
 OBS, CAPACITY, K_MAX = 3, 16, 5
 W = K_MAX + 1
-SETTINGS = FixedPointSettings()
+
+# Window rows per block of the replay step's loop: one row at a time, blocks
+# that end past the window (4 does not divide W = 6), the whole window in one
+# block, and the default. The reference's numbers must not depend on it.
+BLOCKS = [1, 4, 8]
 
 
-# (gradient_from, flat_params[, contraction]): every gradient path and both
-# parameter layouts must give the reference's numbers.
-VARIANTS = [
-    ("sample", False),
-    ("window", True),
-    ("explicit", True, "reduce"),
-    ("window", False),
-    ("sample", True),
-    ("explicit", True, "dot"),
-]
-
-
-def _problem(discrete, gradient_from="sample", flat=False, contraction="dot"):
+def _problem(discrete, window_block=8):
     space = DiscreteActions(3) if discrete else BoxActions(2, -1.0, 1.0)
     policy = make_policy(space)
-    nets = make_acer_networks(
-        OBS, policy.output_size, actor_hidden=6, critic_hidden=7, flat_params=flat
-    )
+    nets = make_acer_networks(OBS, policy.output_size, actor_hidden=6, critic_hidden=7)
     spec = ReplayStepSpec(
-        networks=nets,
-        policy=policy,
-        k_max=K_MAX,
-        fixed_point=SETTINGS,
-        gradient_from=gradient_from,
-        contraction=contraction,
+        networks=nets, policy=policy, k_max=K_MAX, window_block=window_block
     )
     return policy, nets, spec
 
@@ -108,7 +92,7 @@ def _perturbed(tree, key, scale=0.5):
 
 
 def _agent(nets, hp, key):
-    agent = agent_init(nets, key, hp, SETTINGS)
+    agent = agent_init(nets, key, hp)
     # Non-zero output layers, so every term of the gradients is exercised.
     return agent.replace(
         actor_params=_perturbed(agent.actor_params, jax.random.key(11)),
@@ -146,6 +130,12 @@ def _reference_fns(policy, nets):
     )
 
 
+def _fixed_point(state, params, g, g_star, hp):
+    """The fixed-point module's step, applied as an optax update (as the rule does)."""
+    next_params, new_state = fixed_point_step(state, g, g_star, hp)
+    return optax.apply_updates(params, next_params - params), new_state
+
+
 def _reference_step(policy, nets, hp, agent, tuples, offset, K):
     pp = hp.policy_params()
     win = tuples[offset : offset + W]
@@ -181,22 +171,19 @@ def _reference_step(policy, nets, hp, agent, tuples, offset, K):
     theta_star, nu_star = agent.actor_opt.anchor, agent.critic_opt.anchor
     g = actor_grad(theta, z(theta, nu))
     g_star = actor_grad(theta_star, z(theta_star, nu))
-    actor_tx, critic_tx = make_optimizers(hp, SETTINGS)
     if bool(hp.use_fixed_point):
-        upd, actor_opt = actor_tx.update(
-            g, agent.actor_opt, theta, grads_at_anchor=g_star
+        theta_new, actor_opt = _fixed_point(
+            agent.actor_opt, theta, g, g_star, hp.actor_fixed_point
         )
-        theta_new = optax.apply_updates(theta, upd)
     else:
         actor_opt = agent.actor_opt
         theta_new = jax.tree.map(lambda p, gg: p - hp.actor_step_size * gg, theta, g)
     g = critic_grad(nu, z(theta_new, nu))
     g_star = critic_grad(nu_star, z(theta_new, nu_star))
     if bool(hp.use_fixed_point):
-        upd, critic_opt = critic_tx.update(
-            g, agent.critic_opt, nu, grads_at_anchor=g_star
+        nu_new, critic_opt = _fixed_point(
+            agent.critic_opt, nu, g, g_star, hp.critic_fixed_point
         )
-        nu_new = optax.apply_updates(nu, upd)
     else:
         critic_opt = agent.critic_opt
         nu_new = jax.tree.map(lambda p, gg: p - hp.critic_step_size * gg, nu, g)
@@ -221,14 +208,17 @@ def _hp(use_fp):
             use_fixed_point=use_fp,
             actor_step_size=0.05,
             critic_step_size=0.03,
-            fp_initial_step_size=0.02,
+            actor_fixed_point=FixedPointHyperParams(alpha0=0.2, initial_step_size=0.02),
+            critic_fixed_point=FixedPointHyperParams(
+                alpha0=0.3, initial_step_size=0.02
+            ),
         )
     )
 
 
 @functools.cache
-def _jitted_step(discrete, *variant):
-    return jax.jit(make_replay_step(_problem(discrete, *variant)[2]))
+def _jitted_step(discrete, window_block=8):
+    return jax.jit(make_replay_step(_problem(discrete, window_block)[2]))
 
 
 def _assert_trees_close(a, b, rtol=2e-5, atol=1e-6):
@@ -236,14 +226,14 @@ def _assert_trees_close(a, b, rtol=2e-5, atol=1e-6):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=rtol, atol=atol)
 
 
-@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("block", BLOCKS)
 @pytest.mark.parametrize("discrete", [True, False])
-def test_constant_rule_matches_reference(discrete, variant):
-    policy, nets, _ = _problem(discrete, *variant)
+def test_constant_rule_matches_reference(discrete, block):
+    policy, nets, _ = _problem(discrete, block)
     buf, tuples = _fill(policy, discrete)
     hp = _hp(False)
     agent = _agent(nets, hp, jax.random.key(0))
-    step = _jitted_step(discrete, *variant)
+    step = _jitted_step(discrete, block)
     for i in range(4):
         new, info = step(
             agent, buf, replay_bits(jax.random.key(100 + i)), jnp.bool_(True), hp
@@ -259,13 +249,13 @@ def test_constant_rule_matches_reference(discrete, variant):
         agent = new
 
 
-@pytest.mark.parametrize("variant", VARIANTS)
-def test_fixed_point_rule_matches_reference(variant):
-    policy, nets, _ = _problem(True, *variant)
+@pytest.mark.parametrize("block", BLOCKS)
+def test_fixed_point_rule_matches_reference(block):
+    policy, nets, _ = _problem(True, block)
     buf, tuples = _fill(policy, True, seed=1)
     hp = _hp(True)
     agent = _agent(nets, hp, jax.random.key(1))
-    step = _jitted_step(True, *variant)
+    step = _jitted_step(True, block)
     for i in range(6):
         new, info = step(
             agent, buf, replay_bits(jax.random.key(200 + i)), jnp.bool_(True), hp
@@ -284,14 +274,13 @@ def test_fixed_point_rule_matches_reference(variant):
     assert max(jax.tree.leaves(diff)) > 0
 
 
-@pytest.mark.parametrize("variant", VARIANTS[:3])
 @pytest.mark.parametrize("use_fp", [True, False])
-def test_inactive_step_is_bit_identical(use_fp, variant):
-    policy, nets, _ = _problem(True, *variant)
+def test_inactive_step_is_bit_identical(use_fp):
+    policy, nets, _ = _problem(True)
     buf, _ = _fill(policy, True)
     hp = _hp(use_fp)
     agent = _agent(nets, hp, jax.random.key(2))
-    step = _jitted_step(True, *variant)
+    step = _jitted_step(True)
     new, info = step(agent, buf, replay_bits(jax.random.key(3)), jnp.bool_(False), hp)
     assert not bool(info.active)
     for a, b in zip(jax.tree.leaves(agent), jax.tree.leaves(new), strict=True):
