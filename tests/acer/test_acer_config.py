@@ -10,7 +10,6 @@ from acerjax.acer import (
     AcerConfig,
     AcerHParams,
     ConstantIntensity,
-    FixedPointSettings,
     LinearRamp,
     half_cheetah_preset,
     hparam_grid,
@@ -20,6 +19,7 @@ from acerjax.acer import (
     validate_hparams,
 )
 from acerjax.envs.wrappers import AutoResetWrapper
+from acerjax.optim import FixedPointHyperParams
 
 ENV = PointMass()
 
@@ -37,9 +37,7 @@ ENV = PointMass()
         ("k_tail", 0.0),
         ("intensity", 7),
         ("env", "octopus"),
-        ("gradient_from", "vjp"),
-        ("contraction", "matmul"),
-        ("replay_unroll", 0),
+        ("step_rule", "adam"),
     ],
 )
 def test_static_field_errors_name_the_field(field, value):
@@ -56,9 +54,6 @@ def test_static_field_errors_name_the_field(field, value):
         ("b", 1.0),
         ("actor_step_size", 0.0),
         ("critic_step_size", float("nan")),
-        ("fp_alpha0_actor", -1.0),
-        ("fp_alpha1", 1.0),
-        ("fp_alpha2", 0.0),
         ("sigma", 0.0),
         ("temperature", -1.0),
         ("use_fixed_point", 0.5),
@@ -69,21 +64,32 @@ def test_hparam_errors_name_the_field(field, value):
         AcerConfig(env=ENV, hparams=AcerHParams(**{field: value}))
 
 
-def test_explicit_gradients_need_flat_params():
-    with pytest.raises(ValueError, match="gradient_from='explicit'"):
-        AcerConfig(env=ENV, gradient_from="explicit", flat_params=False)
+@pytest.mark.parametrize(
+    "field, changes, message",
+    [
+        ("actor_fixed_point", dict(alpha0=-1.0), "actor_fixed_point.alpha0"),
+        ("critic_fixed_point", dict(alpha1=1.0), "critic_fixed_point.alpha1"),
+        ("actor_fixed_point", dict(alpha2=0.0), "actor_fixed_point.alpha2"),
+        ("critic_fixed_point", dict(n_min=1), "critic_fixed_point.n_min"),
+        ("actor_fixed_point", dict(k0=1.5), "actor_fixed_point.k0"),
+        ("actor_fixed_point", dict(kappa0=float("inf")), "kappa0 must be finite"),
+        ("critic_fixed_point", dict(scaling="median"), "critic_fixed_point.scaling"),
+    ],
+)
+def test_fixed_point_errors_name_the_module_and_field(field, changes, message):
+    hp = AcerHParams()
+    hp = hp.replace(**{field: getattr(hp, field).replace(**changes)})
+    with pytest.raises(ValueError, match=message):
+        AcerConfig(env=ENV, hparams=hp)
 
 
-def test_auto_gradient_path_is_resolved_per_backend():
-    from acerjax.acer.train import resolve_gradient_from
-
-    cpu = jax.default_backend() == "cpu"
-    assert resolve_gradient_from(AcerConfig(env=ENV)) == (
-        "explicit" if cpu else "sample"
+def test_batched_fixed_point_error_names_the_field():
+    cfg = AcerConfig(env=ENV)
+    hp = AcerHParams().replace(
+        actor_fixed_point=FixedPointHyperParams(alpha0=jnp.array([0.2, -0.2]))
     )
-    assert resolve_gradient_from(AcerConfig(env=ENV, flat_params=False)) == "sample"
-    for name in ("sample", "window"):
-        assert resolve_gradient_from(AcerConfig(env=ENV, gradient_from=name)) == name
+    with pytest.raises(ValueError, match="actor_fixed_point.alpha0"):
+        validate_hparams(cfg, jax.tree.map(lambda x: jnp.broadcast_to(x, (2,)), hp))
 
 
 def test_batched_hparam_error_and_shape_mismatch():
@@ -101,11 +107,7 @@ def test_k_max_is_checked_against_rho():
         AcerConfig(env=ENV, k_max=41, hparams=AcerHParams(rho=0.9))
 
 
-def test_fixed_point_settings_errors():
-    with pytest.raises(ValueError, match="n_min"):
-        FixedPointSettings(n_min=1)
-    with pytest.raises(ValueError, match="scaling"):
-        FixedPointSettings(scaling="median")
+def test_intensity_errors():
     with pytest.raises(ValueError, match="min_capacity"):
         LinearRamp(min_capacity=0)
 

@@ -22,7 +22,6 @@ from acer_reference import coefficient_loop
 from acer_toy_setup import CHUNK, toy_config
 from test_acer_learning import _random_policy_return
 from test_acer_replay_step import (
-    SETTINGS,
     W,
     _assert_trees_close,
     _fill,
@@ -55,41 +54,40 @@ REFERENCE_TX = {
     "schedule_free_adamw": optax.contrib.schedule_free_adamw,
 }
 
-# (method, discrete, (gradient_from, flat_params)): both gradient paths, both
-# parameter layouts, both action spaces, on two problems (each problem's
-# reference compiles once).
+# (method, discrete, window block): both action spaces, a few window
+# blocks (each problem's reference compiles once).
 CASES = [
-    ("adam", True, ("sample", False)),
-    ("adam", False, ("window", True)),
-    ("dog", True, ("sample", False)),
-    ("schedule_free_adamw", False, ("window", True)),
-    ("mechanize_sgd", False, ("explicit", True, "reduce")),
+    ("adam", True, 8),
+    ("adam", False, 1),
+    ("dog", True, 8),
+    ("schedule_free_adamw", False, 1),
+    ("mechanize_sgd", False, 4),
 ]
 
 
 @functools.cache
-def _base_problem(discrete, variant):
+def _base_problem(discrete, block):
     # One networks object per problem: the reference's jitted pieces
     # (_reference_fns, cached on it) compile once for all rules.
-    return _problem(discrete, *variant)
+    return _problem(discrete, block)
 
 
-def _spec(discrete, variant, rule):
-    policy, nets, spec = _base_problem(discrete, variant)
+def _spec(discrete, block, rule):
+    policy, nets, spec = _base_problem(discrete, block)
     return policy, nets, dataclasses.replace(spec, step_rule=rule)
 
 
 @functools.cache
-def _jitted_step(discrete, variant, rule):
-    return jax.jit(make_replay_step(_spec(discrete, variant, rule)[2]))
+def _jitted_step(discrete, block, rule):
+    return jax.jit(make_replay_step(_spec(discrete, block, rule)[2]))
 
 
 def _agent(nets, hp, key, rule):
     """Perturbed parameters (every gradient term non-zero), states built at them."""
-    agent = agent_init(nets, key, hp, SETTINGS, rule)
+    agent = agent_init(nets, key, hp, rule)
     actor = _perturbed(agent.actor_params, jax.random.key(11))
     critic = _perturbed(agent.critic_params, jax.random.key(12))
-    actor_tx, critic_tx = make_optimizers(hp, SETTINGS, rule)
+    actor_tx, critic_tx = make_optimizers(hp, rule)
     return agent.replace(
         actor_params=actor,
         critic_params=critic,
@@ -144,15 +142,15 @@ def _reference_optax_step(policy, nets, hp, name, agent, tuples, offset, K):
     )
 
 
-@pytest.mark.parametrize(("name", "discrete", "variant"), CASES)
-def test_optax_rule_matches_reference(name, discrete, variant):
+@pytest.mark.parametrize(("name", "discrete", "block"), CASES)
+def test_optax_rule_matches_reference(name, discrete, block):
     rule = OptaxRule(name)
-    policy, nets, _ = _spec(discrete, variant, rule)
+    policy, nets, _ = _spec(discrete, block, rule)
     buf, tuples = _fill(policy, discrete, seed=3)
     hp = canonicalize_hparams(_hp(False).replace(actor_step_size=0.02))
     agent = _agent(nets, hp, jax.random.key(5), rule)
     start = agent
-    step = _jitted_step(discrete, variant, rule)
+    step = _jitted_step(discrete, block, rule)
     for i in range(4):
         new, info = step(
             agent, buf, replay_bits(jax.random.key(300 + i)), jnp.bool_(True), hp
@@ -184,13 +182,13 @@ def test_optax_rule_skips_the_anchor_point():
     # below the default rule's. The fixed-point update itself is a few dozen
     # flops per parameter; evaluating a second point and ignoring it would
     # keep the ratio above ~0.8 (measured: 0.43 for SGD).
-    policy, nets, spec = _base_problem(True, ("sample", False))
+    policy, nets, spec = _base_problem(True, 8)
     buf, _ = _fill(policy, True)
     hp = _hp(False)
     flops = {}
     for rule in (FixedPointRule(), OptaxRule("sgd")):
         spec_rule = dataclasses.replace(spec, step_rule=rule)
-        agent = agent_init(nets, jax.random.key(0), hp, SETTINGS, rule)
+        agent = agent_init(nets, jax.random.key(0), hp, rule)
         lowered = jax.jit(make_replay_step(spec_rule)).lower(
             agent, buf, replay_bits(jax.random.key(1)), jnp.bool_(True), hp
         )
@@ -200,11 +198,11 @@ def test_optax_rule_skips_the_anchor_point():
 
 def test_optax_inactive_step_is_bit_identical():
     rule = OptaxRule("adam")
-    policy, nets, _ = _spec(True, ("sample", False), rule)
+    policy, nets, _ = _spec(True, 8, rule)
     buf, _ = _fill(policy, True)
     hp = _hp(False)
     agent = _agent(nets, hp, jax.random.key(2), rule)
-    step = _jitted_step(True, ("sample", False), rule)
+    step = _jitted_step(True, 8, rule)
     new, _ = step(agent, buf, replay_bits(jax.random.key(3)), jnp.bool_(False), hp)
     for a, b in zip(jax.tree.leaves(agent), jax.tree.leaves(new), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
@@ -214,8 +212,8 @@ def test_default_rule_is_the_papers_under_vmap():
     # The explicit default rule, vmapped over a fixed-point and a constant
     # learner, gives each learner the reference of test_acer_replay_step.
     assert AcerConfig(env=PointMass()).step_rule == FixedPointRule()
-    variant = ("sample", False)
-    policy, nets, spec = _spec(True, variant, FixedPointRule())
+    block = 8
+    policy, nets, spec = _spec(True, block, FixedPointRule())
     buf, tuples = _fill(policy, True, seed=4)
     hps = [_hp(True), _hp(False)]
     agents = [_agent(nets, hp, jax.random.key(7), FixedPointRule()) for hp in hps]

@@ -204,25 +204,6 @@ def test_geometric_mean_of_fixed_point_step_sizes(tiny):
     assert len(set(logs["actor"])) > 1  # β did change along the way
 
 
-def test_unrolled_replay_scan_is_the_same_learner(tiny):
-    # replay_unroll changes the compiled loop, not the arithmetic: after 30
-    # environment steps (ν = 2 replay steps from t = 20 on, so the unrolled
-    # body is active) both builds hold bit-identical learners (CPU).
-    learner, hp, state0, run = tiny
-    unrolled = make_learner(learner.config.replace(replay_unroll=2))
-    run_unrolled = unrolled.jit_batched_run(1)
-    state, state_unrolled = state0, state0
-    for _ in range(30):
-        state, _ = run(state, hp)
-        state_unrolled, _ = run_unrolled(state_unrolled, hp)
-    moved = jax.tree.map(lambda a, b: bool(jnp.any(a != b)), state.agent, state0.agent)
-    assert any(jax.tree.leaves(moved))
-    for x, y in zip(
-        jax.tree.leaves(state.agent), jax.tree.leaves(state_unrolled.agent), strict=True
-    ):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-
-
 def test_train_sweep_runs_under_key_reuse_checking():
     config = toy_config(
         True,
