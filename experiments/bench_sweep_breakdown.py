@@ -1,4 +1,4 @@
-"""Where a sweep's time goes: environment vs replay updates vs host work.
+"""Where a sweep's time goes: environment vs replay updates.
 
 Times, on the current backend, one jitted chunk of the paper's octopus learner
 batch three ways, side by side in one run:
@@ -6,14 +6,13 @@ batch three ways, side by side in one run:
 * ``full``: the learner as the sweep runs it (``comp_steps`` replay steps per
   environment step);
 * ``env``: the same program with ``comp_steps = 0`` — acting, the batched
-  arm, auto-reset, the database and episode bookkeeping, no replay;
-* ``host``: what the sweep does between chunks — the orbax checkpoint of the
-  whole carry (with its checksummed manifest) and the CSV-row extraction.
+  arm, auto-reset, the database and episode bookkeeping, no replay.
 
 ``replay = full − env``. Prints ms per environment step for each part.
 
     python experiments/bench_sweep_breakdown.py                 # paper sizes
-    python experiments/bench_sweep_breakdown.py --seeds 2 --chunk-steps 200
+    python experiments/bench_sweep_breakdown.py --seeds 2 --constants 1e-2 1e-3 \
+        --comp-steps 20 --chunk-steps 1000 --repeats 1   # the README's small job
 """
 
 from __future__ import annotations
@@ -22,15 +21,11 @@ import argparse
 import datetime
 import json
 import pathlib
-import tempfile
 import time
 
 import jax
-import numpy as np
 
 from acerjax.acer import hparam_grid, make_learner, octopus_preset
-from acerjax.experiment.checkpoint import save_checkpoint
-from acerjax.experiment.cli import add_build_flags, with_build_flags
 
 
 def _time_chunk(config, hparams, keys, chunk_steps, repeats):
@@ -57,29 +52,17 @@ def main(argv=None):
     p.add_argument("--chunk-steps", type=int, default=1000)
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--json", default=None)
-    add_build_flags(p)
     args = p.parse_args(argv)
 
-    config = with_build_flags(octopus_preset(comp_steps=args.comp_steps), args)
+    config = octopus_preset(comp_steps=args.comp_steps)
     hparams, names = hparam_grid(
         config.hparams, [float(c) for c in args.constants], num_seeds=args.seeds
     )
     keys = jax.random.split(jax.random.key(0), len(names))
-    full, state, metrics = _time_chunk(
-        config, hparams, keys, args.chunk_steps, args.repeats
-    )
+    full, _, _ = _time_chunk(config, hparams, keys, args.chunk_steps, args.repeats)
     env, _, _ = _time_chunk(
         config.replace(comp_steps=0), hparams, keys, args.chunk_steps, args.repeats
     )
-    with tempfile.TemporaryDirectory() as tmp:
-        start = time.perf_counter()
-        save_checkpoint(
-            pathlib.Path(tmp) / "ckpt",
-            {"carry": state, "metrics": metrics},
-            config={"bench": True},
-        )
-        rows = {k: np.asarray(v) for k, v in metrics.items()}  # CSV extraction
-        host = time.perf_counter() - start
     per_step = 1e3 / args.chunk_steps
     result = {
         "date": datetime.date.today().isoformat(),
@@ -92,9 +75,7 @@ def main(argv=None):
             "full": full * per_step,
             "env": env * per_step,
             "replay": (full - env) * per_step,
-            "host": host * per_step,
         },
-        "metric_arrays": len(rows),
     }
     ms = result["ms_per_env_step"]
     print(
@@ -102,7 +83,7 @@ def main(argv=None):
         f"comp_steps {args.comp_steps}, chunk {args.chunk_steps} steps"
     )
     print("ms per environment step (all learners together):")
-    for part in ("full", "env", "replay", "host"):
+    for part in ("full", "env", "replay"):
         print(f"  {part:7s} {ms[part]:9.3f}   ({ms[part] / ms['full']:6.1%} of full)")
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps(result, indent=1))

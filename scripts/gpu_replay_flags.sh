@@ -12,7 +12,7 @@ export PYTHONPATH=$PWD PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT" runs
 graphs="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL --xla_gpu_graph_min_graph_size=1"
-bench=(python experiments/bench_replay.py --variants flat/sample
+bench=(python experiments/bench_replay.py
        --learners 1,50,100 --steps 100 --repeats 3 "$@")
 one() {  # one NAME FLAGS [bench flags...]
   local name=$1 flags=$2; shift 2

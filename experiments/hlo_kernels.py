@@ -1,13 +1,15 @@
-"""Kernel counts of a compiled loop body: what a launch-bound GPU step pays for.
+"""Kernel counts of a compiled loop body, read from optimized HLO text.
 
-A replay step of tiny MLPs costs, on a GPU, about one launch per kernel
-whatever the batch, so the number of kernels in the compiled body of the
-sequential ``lax.scan`` predicts its time better than its FLOPs. This module
-reads the optimized HLO text of a compiled function and counts, in the body
-of its largest ``while`` loop, the instructions that run as kernels (fusions,
-library calls such as cuBLAS gemms, copies, reductions left unfused, …).
-On a CPU the same count measures XLA's CPU fusions — a different number, but
-it moves the same way when a change removes operations.
+On a GPU a step of tiny MLPs costs about one launch per kernel whatever the
+batch, so the number of kernels in the compiled body of a sequential
+``lax.scan`` says more about its time than its FLOPs. These helpers read
+``jit(f).lower(...).compile().as_text()`` and count, in the body of its
+largest ``while`` loop, the instructions that run as kernels (fusions,
+library calls such as cuBLAS gemms, copies, nested loops, …). The count is
+the compiler's, so it changes with the compiler version; use it to compare
+builds compiled by one version. ``experiments/gpu_kernels.py`` uses them.
+
+    python experiments/hlo_kernels.py FILE.hlo.txt   # list a dumped loop body
 """
 
 from __future__ import annotations
@@ -103,8 +105,8 @@ def loop_body_kernels(hlo_text: str) -> collections.Counter:
       >>> import jax, jax.numpy as jnp
       >>> def f(x):
       ...   return jax.lax.scan(lambda c, _: (jnp.sin(c) * 2, None), x, None, 8)[0]
-      >>> counts = loop_body_kernels(jax.jit(f).lower(jnp.ones(3)).compile().as_text())
-      >>> sum(counts.values()) >= 1
+      >>> text = jax.jit(f).lower(jnp.ones(3)).compile().as_text()
+      >>> sum(loop_body_kernels(text).values()) >= 1
       True
     """
     counts = collections.Counter()
@@ -120,7 +122,7 @@ def kernel_summary(counts: collections.Counter) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m acerjax.profiling FILE.hlo.txt``: list a dumped loop body."""
+    """``python experiments/hlo_kernels.py FILE.hlo.txt``: list a loop body."""
     import argparse
 
     parser = argparse.ArgumentParser(description=main.__doc__)
