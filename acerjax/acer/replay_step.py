@@ -25,8 +25,11 @@ evaluated on blocks of ``window_block`` consecutive tuples in a
 ``lax.while_loop`` that stops after the block holding row K or an episode
 end (:func:`acerjax.acer.estimators.accumulate_coefficient` carries the
 partial sum). Under ``vmap`` the loop runs until every learner of the batch
-is done; a learner that is done keeps its sum. The gradients need only the
-sampled tuple (z is a constant): a VJP of a one-state forward at the points.
+is done; a learner that is done keeps its sum. The actor's pass evaluates
+the critic at ν and ν* and keeps the values, so the critic's pass (after
+the actor's update) evaluates only the actor at θ'. The gradients need only
+the sampled tuple (z is a constant): a VJP of a one-state forward at the
+points.
 """
 
 from __future__ import annotations
@@ -198,55 +201,80 @@ class ReplayStepSpec:
             raise ValueError(f"window_block must be >= 1, got {self.window_block}")
 
 
-def window_coefficient(
+def _over_window(block: int, truncation: jax.Array, add_block, acc, extra):
+    """Blocks ``add_block(start, acc, extra)`` at start = 0, B, 2B, … while they count.
+
+    Stops after the block that holds row K or an episode end (``acc.alive``
+    false). Under ``vmap`` the loop runs until every learner is done; a
+    learner that is done keeps its carry.
+    """
+
+    def more_rows(carry):
+        start, acc, _ = carry
+        return (start <= truncation) & acc.alive
+
+    def next_block(carry):
+        start, acc, extra = carry
+        return (start + block, *add_block(start, acc, extra))
+
+    _, acc, extra = jax.lax.while_loop(
+        more_rows, next_block, (jnp.int32(0), acc, extra)
+    )
+    return acc, extra
+
+
+def actor_coefficient(
     spec: ReplayStepSpec,
     buffer: ReplayBuffer,
     offset: jax.Array,
     truncation: jax.Array,
-    actor_points: jax.Array,
-    critic_points: jax.Array,
+    thetas: jax.Array,
+    nus: jax.Array,
     hparams: AcerHParams,
-) -> jax.Array:
-    """z of eqs. (8), (9) at pairs of points, over the window rows that count.
+) -> tuple[jax.Array, jax.Array]:
+    """z of eq. (8) at each actor point, with the current critic ``nus[0]``.
 
     Math:
       z(θ, ν) = Σ_{k=0}^{K'} α^k d_{i+k}(ν) min{Π_{j≤k} ρ_{i+j}(θ), b},
-      ρ_j(θ) = π(a_j; s_j, θ)/π_j, K' = min(K, first episode end), for each
-      actor point θ and critic point ν (one of the two sets has one point
-      and is broadcast).
+      ρ_j(θ) = π(a_j; s_j, θ)/π_j, K' = min(K, first episode end).
 
-    Blocks of ``spec.window_block`` rows, read from the database one block
-    at a time, until the block that holds row K' has been added.
+    The rows are read and evaluated in blocks of ``spec.window_block`` until
+    the block that holds row K'. The critic is evaluated at every point of
+    ``nus`` on the s and s′ of those rows: the critic's coefficient
+    (:func:`critic_coefficient`) reuses the values.
 
     Args:
-      spec: networks, policy, block size.
+      spec: networks, policy, K_max, block size.
       buffer: the database.
       offset: i, the sampled logical index.
       truncation: K.
-      actor_points: ``[p_a, P_A]`` actor parameters.
-      critic_points: ``[p_c, P_C]`` critic parameters.
+      thetas: ``[p_a, P_A]`` actor points (θ, θ*).
+      nus: ``[p_c, P_C]`` critic points, the current ν first.
       hparams: γ, α, b and the policy's leaves.
 
     Returns:
-      ``[max(p_a, p_c)]`` coefficients (constants for the gradients).
+      ``(z [p_a], values [p_c, 2, R])``: V̄(s_{i+k}) and V̄(s′_{i+k}) at each
+      critic point for the rows read (R = K_max + 1 rounded up to blocks;
+      rows not read are 0). z is a constant for the gradients.
     """
     nets, policy, block = spec.networks, spec.policy, spec.window_block
     pp = hparams.policy_params()
-    num_points = max(actor_points.shape[0], critic_points.shape[0])
+    num_rows = -(-(spec.k_max + 1) // block) * block
 
-    def add_block(start, acc):
+    def add_block(start, acc, values):
         rows = read_window(buffer, offset + start, block)
         tr = rows.transition
-        mu = jax.vmap(nets.actor_apply, in_axes=(0, None))(actor_points, tr.obs)
+        mu = jax.vmap(nets.actor_apply, in_axes=(0, None))(thetas, tr.obs)
         log_ratios = policy.log_prob(mu, tr.action, pp) - tr.log_prob  # [p_a, B]
         states = jnp.concatenate([tr.obs, tr.next_obs], axis=0)  # [2B, O]
-        values = jax.vmap(nets.critic_apply, in_axes=(0, None))(critic_points, states)
-        return accumulate_coefficient(
+        v = jax.vmap(nets.critic_apply, in_axes=(0, None))(nus, states)
+        v = v.reshape(nus.shape[0], 2, block)  # [p_c, s | s′, B]
+        acc = accumulate_coefficient(
             acc,
             start,
             tr.reward,
-            values[:, :block],
-            values[:, block:],
+            v[0, 0],
+            v[0, 1],
             log_ratios,
             tr.terminated,
             rows.ended,
@@ -255,17 +283,66 @@ def window_coefficient(
             alpha=hparams.alpha,
             b=hparams.b,
         )
+        return acc, jax.lax.dynamic_update_slice(values, v, (0, 0, start))
 
-    def more_rows(carry):
-        start, acc = carry
-        return (start <= truncation) & acc.alive
+    acc = CoefficientSum.empty((thetas.shape[0],))
+    values = jnp.zeros((nus.shape[0], 2, num_rows), jnp.float32)
+    acc, values = _over_window(block, truncation, add_block, acc, values)
+    return acc.z, values
 
-    def next_block(carry):
-        start, acc = carry
-        return start + block, add_block(start, acc)
 
-    init = (jnp.int32(0), CoefficientSum.empty((num_points,)))
-    _, acc = jax.lax.while_loop(more_rows, next_block, init)
+def critic_coefficient(
+    spec: ReplayStepSpec,
+    buffer: ReplayBuffer,
+    offset: jax.Array,
+    truncation: jax.Array,
+    theta: jax.Array,
+    values: jax.Array,
+    hparams: AcerHParams,
+) -> jax.Array:
+    """z of eq. (9) at each critic point, with the actor ``theta`` (θ').
+
+    The same sum as :func:`actor_coefficient` over the same rows (the rows
+    that count depend on K and the episode ends only), with the importance
+    ratios of ``theta`` and the critic's values that
+    :func:`actor_coefficient` computed.
+
+    Args:
+      spec, buffer, offset, truncation, hparams: as for
+        :func:`actor_coefficient`.
+      theta: ``[P_A]``, the updated actor θ'.
+      values: ``[p_c, 2, R]`` from :func:`actor_coefficient`.
+
+    Returns:
+      ``[p_c]`` coefficients (constants for the gradients).
+    """
+    nets, policy, block = spec.networks, spec.policy, spec.window_block
+    pp = hparams.policy_params()
+
+    def add_block(start, acc, _):
+        rows = read_window(buffer, offset + start, block)
+        tr = rows.transition
+        mu = nets.actor_apply(theta, tr.obs)
+        log_ratios = policy.log_prob(mu, tr.action, pp) - tr.log_prob  # [B]
+        v = jax.lax.dynamic_slice_in_dim(values, start, block, axis=2)
+        acc = accumulate_coefficient(
+            acc,
+            start,
+            tr.reward,
+            v[:, 0],
+            v[:, 1],
+            log_ratios,
+            tr.terminated,
+            rows.ended,
+            truncation,
+            gamma=hparams.gamma,
+            alpha=hparams.alpha,
+            b=hparams.b,
+        )
+        return acc, None
+
+    acc = CoefficientSum.empty((values.shape[0],))
+    acc, _ = _over_window(block, truncation, add_block, acc, None)
     return acc.z
 
 
@@ -323,14 +400,13 @@ def make_replay_step(
         sample = read_window(buffer, offset, 1).transition
         s_i, a_i = sample.obs[0], sample.action[0]
 
-        def window_z(actor_points, critic_points):
-            return window_coefficient(
-                spec, buffer, offset, truncation, actor_points, critic_points, hparams
-            )
-
-        # --- Lines 8–9: the actor. z at θ and θ*, both with the critic ν.
+        # --- Lines 8–9: the actor. z at θ and θ*, both with the critic ν
+        # (and the critic's values at ν and ν* for lines 10–11).
         thetas = points(agent.actor_params, agent.actor_opt)
-        z_actor = window_z(thetas, agent.critic_params[None])  # [p]
+        nus = points(agent.critic_params, agent.critic_opt)
+        z_actor, values = actor_coefficient(
+            spec, buffer, offset, truncation, thetas, nus, hparams
+        )  # [p], [p, 2, R]
 
         # g = ∇[−z ln π(aᵢ; sᵢ, ·) + l(sᵢ, ·)] at θ and θ*: a VJP of the
         # one-state forward (z is a constant).
@@ -352,8 +428,9 @@ def make_replay_step(
         )
 
         # --- Lines 10–11: the critic. z at ν and ν*, with the updated actor θ'.
-        nus = points(agent.critic_params, agent.critic_opt)
-        z_critic = window_z(actor_params[None], nus)  # [p]
+        z_critic = critic_coefficient(
+            spec, buffer, offset, truncation, actor_params, values, hparams
+        )  # [p]
 
         # g = ∇[−z V̄(sᵢ; ·)] at ν and ν*.
         _, critic_vjp = jax.vjp(jax.vmap(lambda nu: nets.critic_apply(nu, s_i)), nus)
