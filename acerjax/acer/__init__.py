@@ -52,6 +52,7 @@ from acerjax.acer.replay_step import (
     make_optimizers,
     make_replay_step,
     replay_bits,
+    window_rows,
 )
 from acerjax.acer.step_rules import (
     OPTAX_METHODS,
@@ -131,4 +132,5 @@ __all__ = [
     "stack_hparams",
     "truncation_from_bits",
     "validate_hparams",
+    "window_rows",
 ]

@@ -52,7 +52,7 @@ from acerjax.acer.estimators import (
 from acerjax.acer.faults import tree_where
 from acerjax.acer.networks import AcerNetworks
 from acerjax.acer.policies import Policy
-from acerjax.acer.replay import ReplayBuffer, offset_from_bits, read_window
+from acerjax.acer.replay import ReplayBuffer, Window, offset_from_bits, read_window
 from acerjax.acer.step_rules import DEFAULT_STEP_RULE, StepRule
 
 WINDOW_BLOCK = 8
@@ -223,10 +223,26 @@ def _over_window(block: int, truncation: jax.Array, add_block, acc, extra):
     return acc, extra
 
 
+def window_rows(
+    spec: ReplayStepSpec, buffer: ReplayBuffer, offset: jax.Array
+) -> Window:
+    """The window: tuples i, i+1, … as one gather, ``[R]`` rows.
+
+    R = K_max + 1 rounded up to whole blocks; rows past K_max never count
+    (K ≤ K_max). The loops below slice blocks of this small array: the
+    database itself stays out of them (XLA would copy it into every loop).
+    """
+    block = spec.window_block
+    return read_window(buffer, offset, -(-(spec.k_max + 1) // block) * block)
+
+
+def _block(window: Window, start: jax.Array, block: int) -> Window:
+    return jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, start, block), window)
+
+
 def actor_coefficient(
     spec: ReplayStepSpec,
-    buffer: ReplayBuffer,
-    offset: jax.Array,
+    window: Window,
     truncation: jax.Array,
     thetas: jax.Array,
     nus: jax.Array,
@@ -238,15 +254,14 @@ def actor_coefficient(
       z(θ, ν) = Σ_{k=0}^{K'} α^k d_{i+k}(ν) min{Π_{j≤k} ρ_{i+j}(θ), b},
       ρ_j(θ) = π(a_j; s_j, θ)/π_j, K' = min(K, first episode end).
 
-    The rows are read and evaluated in blocks of ``spec.window_block`` until
+    The rows are evaluated in blocks of ``spec.window_block`` until
     the block that holds row K'. The critic is evaluated at every point of
     ``nus`` on the s and s′ of those rows: the critic's coefficient
     (:func:`critic_coefficient`) reuses the values.
 
     Args:
       spec: networks, policy, K_max, block size.
-      buffer: the database.
-      offset: i, the sampled logical index.
+      window: :func:`window_rows`.
       truncation: K.
       thetas: ``[p_a, P_A]`` actor points (θ, θ*).
       nus: ``[p_c, P_C]`` critic points, the current ν first.
@@ -259,10 +274,10 @@ def actor_coefficient(
     """
     nets, policy, block = spec.networks, spec.policy, spec.window_block
     pp = hparams.policy_params()
-    num_rows = -(-(spec.k_max + 1) // block) * block
+    num_rows = window.ended.shape[0]
 
     def add_block(start, acc, values):
-        rows = read_window(buffer, offset + start, block)
+        rows = _block(window, start, block)
         tr = rows.transition
         mu = jax.vmap(nets.actor_apply, in_axes=(0, None))(thetas, tr.obs)
         log_ratios = policy.log_prob(mu, tr.action, pp) - tr.log_prob  # [p_a, B]
@@ -293,8 +308,7 @@ def actor_coefficient(
 
 def critic_coefficient(
     spec: ReplayStepSpec,
-    buffer: ReplayBuffer,
-    offset: jax.Array,
+    window: Window,
     truncation: jax.Array,
     theta: jax.Array,
     values: jax.Array,
@@ -308,7 +322,7 @@ def critic_coefficient(
     :func:`actor_coefficient` computed.
 
     Args:
-      spec, buffer, offset, truncation, hparams: as for
+      spec, window, truncation, hparams: as for
         :func:`actor_coefficient`.
       theta: ``[P_A]``, the updated actor θ'.
       values: ``[p_c, 2, R]`` from :func:`actor_coefficient`.
@@ -320,7 +334,7 @@ def critic_coefficient(
     pp = hparams.policy_params()
 
     def add_block(start, acc, _):
-        rows = read_window(buffer, offset + start, block)
+        rows = _block(window, start, block)
         tr = rows.transition
         mu = nets.actor_apply(theta, tr.obs)
         log_ratios = policy.log_prob(mu, tr.action, pp) - tr.log_prob  # [B]
@@ -397,15 +411,15 @@ def make_replay_step(
         # --- Line 7: draw i, and K ~ Geom(ρ) for all four estimates (eq. 8).
         offset = offset_from_bits(buffer, bits[0])
         truncation = truncation_from_bits(bits[1], hparams.rho, spec.k_max)
-        sample = read_window(buffer, offset, 1).transition
-        s_i, a_i = sample.obs[0], sample.action[0]
+        window = window_rows(spec, buffer, offset)  # [R] rows from i on
+        s_i, a_i = window.transition.obs[0], window.transition.action[0]
 
         # --- Lines 8–9: the actor. z at θ and θ*, both with the critic ν
         # (and the critic's values at ν and ν* for lines 10–11).
         thetas = points(agent.actor_params, agent.actor_opt)
         nus = points(agent.critic_params, agent.critic_opt)
         z_actor, values = actor_coefficient(
-            spec, buffer, offset, truncation, thetas, nus, hparams
+            spec, window, truncation, thetas, nus, hparams
         )  # [p], [p, 2, R]
 
         # g = ∇[−z ln π(aᵢ; sᵢ, ·) + l(sᵢ, ·)] at θ and θ*: a VJP of the
@@ -429,7 +443,7 @@ def make_replay_step(
 
         # --- Lines 10–11: the critic. z at ν and ν*, with the updated actor θ'.
         z_critic = critic_coefficient(
-            spec, buffer, offset, truncation, actor_params, values, hparams
+            spec, window, truncation, actor_params, values, hparams
         )  # [p]
 
         # g = ∇[−z V̄(sᵢ; ·)] at ν and ν*.
