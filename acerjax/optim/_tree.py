@@ -1,4 +1,4 @@
-"""Whole-pytree reductions used by the fixed-point method.
+"""Whole-pytree helpers of the fixed-point method: reductions, descriptions.
 
 The reduction accumulates in at least float32 (bf16 leaves are upcast) and
 returns a float32 scalar, so the statistics of the step-size method have a fixed
@@ -13,6 +13,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import optax
 
 STAT_DTYPE = jnp.float32
 
@@ -37,3 +38,19 @@ def tree_sums(fn, *trees: Any) -> jax.Array:
         return jnp.stack([jnp.sum(q).astype(STAT_DTYPE) for q in products])
 
     return functools.reduce(operator.add, jax.tree.leaves(jax.tree.map(leaf, *trees)))
+
+
+def is_masked(x: Any) -> bool:
+    """A ``MaskedNode``: where ``optax.masked``/``multi_transform`` left out a
+    subtree that another transform owns."""
+    return isinstance(x, optax.MaskedNode)
+
+
+def describe(tree: Any) -> str:
+    """The structure of ``tree`` with each leaf's shape, for error messages."""
+    shapes = jax.tree.map(
+        lambda x: "MaskedNode" if is_masked(x) else jnp.shape(x),
+        tree,
+        is_leaf=is_masked,
+    )
+    return str(shapes)

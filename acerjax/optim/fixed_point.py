@@ -1,6 +1,6 @@
 r"""The fixed-point method of step-size estimation (Wawrzyński & Tanwani 2013).
 
-Algorithm 3 of the paper, reconstructed in ``shared/specs/fixed-point.md``: SGD
+Algorithm 3 of the paper, with the parts missing from our copy rebuilt: SGD
 whose step-size β is held fixed over *estimation periods*. A period starts at a
 fixed point (the *anchor*) θ*; for every sample ξ the gradient estimate is taken
 at the current point θ and at θ* **with the same sample**, and the two sums
@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from acerjax.optim._tree import STAT_DTYPE, acc_dtype, tree_sums
+from acerjax.optim._tree import STAT_DTYPE, acc_dtype, describe, is_masked, tree_sums
 
 Scaling = Literal["max", "decay", "current"]
 HbarFloor = Literal["sq_norm", "scaled"]
@@ -344,6 +344,48 @@ def fixed_point_step(
     return fixed_point_params(new_state), new_state
 
 
+def _check_matches(tree: Any, name: str, like: Any, like_name: str) -> None:
+    """Raises ``ValueError`` naming both trees unless their structures/shapes agree."""
+    same = jax.tree.structure(tree) == jax.tree.structure(like) and all(
+        jnp.shape(x) == jnp.shape(y)
+        for x, y in zip(jax.tree.leaves(tree), jax.tree.leaves(like), strict=True)
+    )
+    if not same:
+        raise ValueError(
+            f"fixed_point.update: {name} does not match {like_name}:\n"
+            f"  {name}: {describe(tree)}\n  {like_name}: {describe(like)}"
+        )
+
+
+def _restrict_to(updates: Any, grads_at_anchor: Any) -> Any:
+    """``grads_at_anchor`` on the leaves of ``updates``.
+
+    Inside ``optax.multi_transform``/``masked`` the updates have a
+    ``MaskedNode`` where another group owns the parameters; the gradient at the
+    anchor may then be the full tree (the subtrees under a ``MaskedNode`` are
+    dropped) or already masked.
+    """
+    updates_def = jax.tree.structure(updates, is_leaf=is_masked)
+    try:
+        subtrees = updates_def.flatten_up_to(grads_at_anchor)
+    except ValueError:
+        subtrees = None
+    leaves = jax.tree.leaves(updates, is_leaf=is_masked)
+    if subtrees is None or not all(
+        is_masked(u) or (hasattr(g, "shape") and jnp.shape(g) == jnp.shape(u))
+        for u, g in zip(leaves, subtrees, strict=True)
+    ):
+        raise ValueError(
+            "fixed_point.update: grads_at_anchor must be g(state.anchor, ξ), with"
+            " the structure and shapes of the gradients `updates`:\n"
+            f"  grads_at_anchor: {describe(grads_at_anchor)}\n"
+            f"  updates: {describe(updates)}"
+        )
+    return updates_def.unflatten(
+        [u if is_masked(u) else g for u, g in zip(leaves, subtrees, strict=True)]
+    )
+
+
 def fixed_point(
     alpha0: jax.typing.ArrayLike = 0.2,
     *,
@@ -465,6 +507,8 @@ def fixed_point(
             raise ValueError(
                 "fixed_point.update needs params (it returns next_point − params)."
             )
+        grads_at_anchor = _restrict_to(updates, grads_at_anchor)
+        _check_matches(updates, "updates", state.anchor, "state.anchor")
         next_params, state = fixed_point_step(state, updates, grads_at_anchor, hp)
         delta = jax.tree.map(
             lambda nxt, p: (nxt.astype(acc_dtype(p.dtype)) - p).astype(p.dtype),
