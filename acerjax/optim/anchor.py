@@ -5,7 +5,7 @@ current point θ and at the anchor θ* (``FixedPointState.anchor``) for the same
 ξ. Inside ``optax.chain``, ``optax.inject_hyperparams`` or
 ``optax.multi_transform`` the anchor sits somewhere in a nested optimizer state;
 :func:`anchor_params` finds it and :func:`value_and_grads_at_anchor` evaluates
-the loss's gradient at both points, in one ``vmap``-ed call.
+the loss's gradient at both points (two calls, or one ``vmap``-ed call).
 """
 
 from __future__ import annotations
@@ -109,6 +109,7 @@ def value_and_grads_at_anchor(
     opt_state: Any,
     *batch: Any,
     has_aux: bool = False,
+    vmap: bool = False,
 ) -> tuple[Any, Any, Any]:
     r"""``loss_fn(params, *batch)``, its gradient at θ and at the anchor θ*.
 
@@ -117,9 +118,11 @@ def value_and_grads_at_anchor(
       g = \nabla_\theta \ell(\theta, \xi), \qquad
       g^* = \nabla_\theta \ell(\theta^*, \xi)
 
-    for the same ``batch`` ξ, as one ``jax.vmap`` of ``jax.value_and_grad`` over
-    the stacked pair ``[θ, θ*]`` (one batched forward and backward instead of
-    two; see ``docs/supervised_fixed_point.md`` for the timing).
+    for the same ``batch`` ξ: two calls of ``jax.value_and_grad``, or with
+    ``vmap=True`` one ``jax.vmap`` of it over the stacked pair ``[θ, θ*]``
+    (one batched forward and backward: fewer, larger kernels, for steps bound
+    by kernel launches; on a 2-core CPU it was no faster, see
+    ``docs/supervised_fixed_point.md``).
 
     Args:
       loss_fn: ``loss_fn(params, *batch) -> scalar`` (or ``(scalar, aux)``
@@ -129,6 +132,7 @@ def value_and_grads_at_anchor(
         :func:`anchor_params`.
       *batch: the sample ξ, passed unchanged to both evaluations.
       has_aux: as in ``jax.value_and_grad``.
+      vmap: evaluate both points in one vmapped call.
 
     Returns:
       ``(value, grads, grads_at_anchor)``: the loss at θ (``(loss, aux)`` with
@@ -149,7 +153,9 @@ def value_and_grads_at_anchor(
       True
     """
     anchor = anchor_params(opt_state, params)
-    return value_and_grad_pair(loss_fn, params, anchor, *batch, has_aux=has_aux)
+    return value_and_grad_pair(
+        loss_fn, params, anchor, *batch, has_aux=has_aux, vmap=vmap
+    )
 
 
 def value_and_grad_pair(
@@ -158,14 +164,19 @@ def value_and_grad_pair(
     anchor: Any,
     *batch: Any,
     has_aux: bool = False,
+    vmap: bool = False,
 ) -> tuple[Any, Any, Any]:
     """:func:`value_and_grads_at_anchor` with the anchor given, not looked up.
 
     Returns ``(value at params, grads at params, grads at anchor)``.
     """
+    value_and_grad = jax.value_and_grad(loss_fn, has_aux=has_aux)
+    if not vmap:
+        value, grads = value_and_grad(params, *batch)
+        _, grads_at_anchor = value_and_grad(anchor, *batch)
+        return value, grads, grads_at_anchor
     pair = jax.tree.map(lambda p, a: jnp.stack([p, a]), params, anchor)
     in_axes = (0,) + (None,) * len(batch)
-    value_and_grad = jax.value_and_grad(loss_fn, has_aux=has_aux)
     values, grads = jax.vmap(value_and_grad, in_axes=in_axes)(pair, *batch)
     first = lambda tree: jax.tree.map(lambda x: x[0], tree)
     second = lambda tree: jax.tree.map(lambda x: x[1], tree)

@@ -17,6 +17,7 @@ def nnx_value_and_grads_at_anchor(
     optimizer: nnx.Optimizer,
     *batch: Any,
     has_aux: bool = False,
+    vmap: bool = False,
 ) -> tuple[Any, nnx.State, nnx.State]:
     r"""``loss_fn(model, *batch)``, its gradient at θ and at the anchor θ*.
 
@@ -35,6 +36,8 @@ def nnx_value_and_grads_at_anchor(
       optimizer: its ``nnx.Optimizer``.
       *batch: the sample ξ.
       has_aux: as in ``jax.value_and_grad``.
+      vmap: evaluate both points in one vmapped call (see
+        :func:`~acerjax.optim.value_and_grads_at_anchor`).
 
     Returns:
       ``(value, grads, grads_at_anchor)``: the loss at θ, and g(θ, ξ),
@@ -67,7 +70,7 @@ def nnx_value_and_grads_at_anchor(
         return loss, (aux, nnx.as_pure(new_rest))
 
     (loss, (aux, new_rest)), grads, grads_at_anchor = value_and_grad_pair(
-        pure_loss, pure_params, anchor, rest, has_aux=True
+        pure_loss, pure_params, anchor, rest, has_aux=True, vmap=vmap
     )
     nnx.update(model, new_rest)  # the side effects of the evaluation at θ
 
