@@ -1,0 +1,246 @@
+"""The helpers that give fixed_point its two gradients (acerjax.optim.anchor)."""
+
+import doctest
+import importlib
+
+import jax
+import jax.numpy as jnp
+import optax
+import pytest
+from optax._src import test_utils
+
+from acerjax.optim import (
+    FixedPointState,
+    anchor_params,
+    chain_at_anchor,
+    fixed_point,
+    fixed_point_states,
+    value_and_grads_at_anchor,
+)
+
+# The paper's split: one fixed-point module per parameter group.
+_PARAMS = {
+    "actor": {"w": jnp.array([0.5, -1.0, 2.0]), "b": jnp.array(0.1, jnp.float32)},
+    "critic": {"w": jnp.array([[1.0, 0.0], [0.5, -0.5]])},
+}
+_LABELS = {"actor": "actor", "critic": "critic"}
+
+
+def _loss(params, x):
+    """A coupled loss (the actor's term reads the critic), scalar."""
+    a, c = params["actor"], params["critic"]
+    value = jnp.tanh(c["w"] @ x[:2]).sum()
+    return 0.5 * jnp.sum((a["w"] * x - value) ** 2) + a["b"] ** 2 + value**2
+
+
+def _samples(n, seed=0):
+    return jax.random.normal(jax.random.key(seed), (n, 3))
+
+
+def _step(opt, params, state, x, vmap=False):
+    _, g, g_anchor = value_and_grads_at_anchor(_loss, params, state, x, vmap=vmap)
+    updates, state = opt.update(g, state, params, grads_at_anchor=g_anchor)
+    return optax.apply_updates(params, updates), state
+
+
+def _train(opt, steps=30, vmap=False, params=_PARAMS):
+    def body(carry, x):
+        return _step(opt, *carry, x, vmap=vmap), None
+
+    (params, state), _ = jax.lax.scan(body, (params, opt.init(params)), _samples(steps))
+    return params, state
+
+
+_INJECTED = optax.inject_hyperparams(
+    fixed_point, static_args=("scaling", "hbar_floor", "increment")
+)
+_OPTIMIZERS = {
+    "alone": lambda: fixed_point(),
+    "chain": lambda: optax.chain(optax.scale(1.0), fixed_point()),
+    "inject_hyperparams": lambda: _INJECTED(alpha0=0.3),
+    "multi_transform": lambda: optax.multi_transform(
+        {"actor": fixed_point(0.2), "critic": fixed_point(0.3)}, _LABELS
+    ),
+    "multi_transform_with_adam": lambda: optax.multi_transform(
+        {"actor": fixed_point(0.2), "critic": optax.adam(1e-2)}, _LABELS
+    ),
+}
+
+
+def _manual_anchor(name, state, params):
+    """Where each optimizer keeps θ*, written out by hand."""
+    if name == "alone":
+        return state.anchor
+    if name == "chain":
+        return state[1].anchor
+    if name == "inject_hyperparams":
+        return state.inner_state.anchor
+    actor = state.inner_states["actor"].inner_state.anchor["actor"]
+    if name == "multi_transform":
+        critic = state.inner_states["critic"].inner_state.anchor["critic"]
+    else:  # Adam has no anchor: the critic's current point
+        critic = params["critic"]
+    return {"actor": actor, "critic": critic}
+
+
+@pytest.mark.parametrize("name", sorted(_OPTIMIZERS))
+def test_anchor_found_in_every_wrapper_and_grads_match_direct_ones(name):
+    opt = _OPTIMIZERS[name]()
+    params, state = jax.jit(lambda: _train(opt, steps=25))()
+    step = jax.jit(lambda p, s, x: _step(opt, p, s, x))
+    for x in _samples(20, seed=1):  # to the middle of a period, where θ ≠ θ*
+        if all(int(s.count) > 0 for _, s in fixed_point_states(state)):
+            break
+        params, state = step(params, state, x)
+    anchor = _manual_anchor(name, state, params)
+    assert not jnp.allclose(anchor["actor"]["w"], params["actor"]["w"])
+    test_utils.assert_trees_all_equal(anchor_params(state, params), anchor)
+    x = _samples(1, seed=5)[0]
+    for vmap in (False, True):
+        loss, g, g_anchor = value_and_grads_at_anchor(
+            _loss, params, state, x, vmap=vmap
+        )
+        test_utils.assert_trees_all_close(loss, _loss(params, x), rtol=1e-6)
+        test_utils.assert_trees_all_close(g, jax.grad(_loss)(params, x), rtol=1e-5)
+        test_utils.assert_trees_all_close(
+            g_anchor, jax.grad(_loss)(anchor, x), rtol=1e-5
+        )
+
+
+def test_fixed_point_states_lists_each_group_with_its_path():
+    opt = _OPTIMIZERS["multi_transform"]()
+    found = fixed_point_states(opt.init(_PARAMS))
+    assert [path for path, _ in found] == [
+        "PartitionState.inner_states['actor']MaskedState.inner_state",
+        "PartitionState.inner_states['critic']MaskedState.inner_state",
+    ]
+    assert all(isinstance(s, FixedPointState) for _, s in found)
+
+
+def test_vmapped_pair_trains_like_two_calls():
+    opt = _OPTIMIZERS["multi_transform"]()
+    two = jax.jit(lambda: _train(opt, steps=40, vmap=False))()
+    one = jax.jit(lambda: _train(opt, steps=40, vmap=True))()
+    # Same math; a batched matmul may round differently.
+    test_utils.assert_trees_all_close(one, two, rtol=1e-4, atol=1e-6)
+    assert int(two[1].inner_states["actor"].inner_state.num_periods) >= 1
+
+
+def test_has_aux_returns_the_aux_at_params():
+    opt = fixed_point()
+    state = opt.init(_PARAMS)
+    x = _samples(1)[0]
+    (loss, aux), g, _ = value_and_grads_at_anchor(
+        lambda p, x: (_loss(p, x), p["actor"]["b"] * 2),
+        _PARAMS,
+        state,
+        x,
+        has_aux=True,
+    )
+    assert float(aux) == pytest.approx(0.2) and float(loss) > 0
+    test_utils.assert_trees_all_close(g, jax.grad(_loss)(_PARAMS, x))
+
+
+def test_jitted_step_compiles_once():
+    opt = _OPTIMIZERS["multi_transform"]()
+    traces = []
+
+    @jax.jit
+    def step(params, state, x):
+        traces.append(None)
+        return _step(opt, params, state, x)
+
+    params, state = _PARAMS, opt.init(_PARAMS)
+    first, *rest = list(_samples(3))  # slicing compiles too: do it outside
+    params, state = step(params, state, first)
+    with test_utils.log_compilations() as logs:
+        for x in rest:
+            params, state = step(params, state, x)
+    assert not logs and len(traces) == 1
+
+
+def test_no_fixed_point_state_is_a_clear_error():
+    with pytest.raises(ValueError, match="holds no FixedPointState"):
+        anchor_params(optax.adam(1e-3).init(_PARAMS), _PARAMS)
+
+
+def test_anchor_not_matching_params_names_both_trees():
+    state = fixed_point().init(_PARAMS)
+    with pytest.raises(ValueError, match=r"anchor: .*\n  params: ") as info:
+        anchor_params(state, _PARAMS["actor"])
+    assert "critic" in str(info.value)  # the anchor's tree is printed
+    wrong_shape = {**_PARAMS, "critic": {"w": jnp.zeros((3, 2))}}
+    with pytest.raises(ValueError, match=r"\(3, 2\)"):
+        anchor_params(state, wrong_shape)
+
+
+def test_two_fixed_points_on_one_parameter_is_an_error():
+    state = optax.chain(fixed_point(), fixed_point()).init(_PARAMS)
+    with pytest.raises(ValueError, match=r"two fixed-point states .*\[0\].*\[1\]"):
+        anchor_params(state, _PARAMS)
+
+
+# -- chain_at_anchor --------------------------------------------------------------
+
+
+def _clip_run(opt, steps=60):
+    """Steep quadratic: ‖g‖ ≫ 1 throughout, so the clip is always active."""
+    loss = lambda p, x: 50.0 * jnp.sum((p - 3.0 - 0.1 * x) ** 2)
+    params = jnp.zeros(3)
+    state = opt.init(params)
+
+    def step(carry, x):
+        params, state = carry
+        _, g, g_anchor = value_and_grads_at_anchor(loss, params, state, x)
+        updates, state = opt.update(g, state, params, grads_at_anchor=g_anchor)
+        return (optax.apply_updates(params, updates), state), None
+
+    return jax.lax.scan(step, (params, state), _samples(steps))[0]
+
+
+def test_chain_at_anchor_clips_both_gradients_alike():
+    clip = optax.clip_by_global_norm(1.0)
+    opt = chain_at_anchor(clip, fixed_point())
+    params = jnp.zeros(3)
+    state = opt.init(params)
+    assert len(state) == 2 and isinstance(state[1], FixedPointState)
+    g, g_anchor = jnp.array([3.0, 0.0, 4.0]), jnp.array([0.5, 0.0, 0.7])
+    updates, state = opt.update(g, state, params, grads_at_anchor=g_anchor)
+    # Hand-computed: g / ‖g‖ = g / 5; ‖g*‖ < 1 is kept. They are close, so the
+    # step is stable and the sums hold them.
+    test_utils.assert_trees_all_close(state[1].grad_sum, g / 5)
+    test_utils.assert_trees_all_close(state[1].anchor_grad_sum, g_anchor)
+    # The same as fixed_point fed both clipped gradients.
+    ref = fixed_point()
+    ref_updates, ref_state = ref.update(
+        g / 5, ref.init(params), params, grads_at_anchor=g_anchor
+    )
+    test_utils.assert_trees_all_equal((updates, state[1]), (ref_updates, ref_state))
+
+
+def test_plain_chain_misleads_the_fixed_point_chain_at_anchor_does_not():
+    clip = optax.clip_by_global_norm(1.0)
+    _, plain = jax.jit(lambda: _clip_run(optax.chain(clip, fixed_point())))()
+    params, fair = jax.jit(lambda: _clip_run(chain_at_anchor(clip, fixed_point())))()
+    # optax.chain clips g but not g*: their sums disagree and β is halved over
+    # and over; clipped alike, β settles and θ moves towards 3.
+    assert int(plain[1].num_halvings) >= int(fair[1].num_halvings) + 5
+    assert float(plain[1].step_size) < 1e-2 * float(fair[1].step_size)
+    assert float(jnp.max(jnp.abs(params - 3.0))) < 2.9
+
+
+def test_chain_at_anchor_errors():
+    with pytest.raises(ValueError, match="transform 0 has a state with arrays"):
+        chain_at_anchor(optax.scale_by_adam(), fixed_point()).init(jnp.zeros(2))
+    opt = chain_at_anchor(optax.clip(1.0), fixed_point())
+    state = opt.init(jnp.zeros(2))
+    with pytest.raises(TypeError, match="grads_at_anchor"):
+        opt.update(jnp.ones(2), state, jnp.zeros(2))
+    with pytest.raises(ValueError, match="at least one"):
+        chain_at_anchor()
+
+
+def test_docstring_examples():
+    for name in ("acerjax.optim.anchor", "acerjax.optim.nnx_anchor"):
+        result = doctest.testmod(importlib.import_module(name))
+        assert result.attempted > 0 and result.failed == 0, name
