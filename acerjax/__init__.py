@@ -6,11 +6,17 @@ replay", Neural Networks 41 (2013). The sub-packages:
 - :mod:`acerjax.optim` — the fixed-point step-size method (Optax transform).
 - :mod:`acerjax.acer` — the learner (``make_learner``, ``make_train``, presets).
 - :mod:`acerjax.envs` — environments (octopus arm; MJX half-cheetah in
-  :mod:`acerjax.envs.cheetah`, imported on demand: it loads MuJoCo).
+  :mod:`acerjax.envs.cheetah`, imported on demand).
+- :mod:`acerjax.peers` — Brax's PPO and SAC on the half-cheetah.
+
+The half-cheetah and the peers need the optional ``mjx`` extra
+(``pip install 'acerjax[mjx]'``: MuJoCo, MJX, Brax); everything else works
+with the core install.
 - :mod:`acerjax.experiment` — chunked, checkpointed sweeps.
 - :mod:`acerjax.analysis` — learning curves and paper-style figures.
 """
 
+from acerjax._extras import install_import_guard
 from acerjax.acer import (
     AcerConfig,
     AcerHParams,
@@ -22,6 +28,10 @@ from acerjax.acer import (
     randomized_truncated_coefficient,
 )
 from acerjax.optim import FixedPointState, fixed_point
+
+# Importing the half-cheetah or the peers without the ``mjx`` extra raises an
+# ImportError naming ``pip install 'acerjax[mjx]'``.
+install_import_guard()
 
 __all__ = [
     "AcerConfig",

@@ -5,7 +5,9 @@ from acerjax.envs.octopus import OctopusArm, OctopusParams, OctopusState
 from acerjax.envs.wrappers import AutoResetState, AutoResetWrapper
 
 # The MJX half-cheetah lives in ``acerjax.envs.cheetah`` and is not imported
-# here: importing it loads MuJoCo/MJX/Brax (seconds) for every user.
+# here: it needs the optional ``mjx`` extra, and importing it loads
+# MuJoCo/MJX/Brax (seconds). Without the extra, importing it raises an
+# ImportError that names ``pip install 'acerjax[mjx]'`` (acerjax._extras).
 __all__ = [
     "AutoResetState",
     "AutoResetWrapper",

@@ -7,7 +7,9 @@
 - :mod:`acerjax.peers.results` — curves CSV, summary JSON, comparison figure.
 
 Importing this package loads brax's training code (not MuJoCo: the
-environment is built on demand by :func:`brax_cheetah`).
+environment is built on demand by :func:`brax_cheetah`). It needs the optional
+``mjx`` extra (``pip install 'acerjax[mjx]'``); without it the import raises an
+``ImportError`` that says so.
 """
 
 from acerjax.peers.brax_agents import (

@@ -1,32 +1,21 @@
-"""Fixtures for the environment tests: the shared octopus golden trajectories."""
+"""Fixtures for the environment tests: the octopus golden trajectories."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 
-def octopus_golden_dir() -> Path | None:
-    """``reference/octopus`` under ``$ACERJAX_SHARED`` or ``<repo>/../shared``."""
-    candidates = []
-    if os.environ.get("ACERJAX_SHARED"):
-        candidates.append(Path(os.environ["ACERJAX_SHARED"]) / "reference" / "octopus")
-    candidates.append(
-        Path(__file__).parents[2].parent / "shared" / "reference" / "octopus"
-    )
-    for path in candidates:
-        if path.is_dir() and any(path.glob("*.npz")):
-            return path
-    return None
+# Recorded from the original ICML 2006 simulator; see tests/data/octopus/README.md.
+OCTOPUS_GOLDEN_DIR = Path(__file__).parents[1] / "data" / "octopus"
 
 
 def golden_to_nodes(states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Recorded ODE states ``[T, 82]`` → positions, velocities ``[T, 22, 2]``.
 
-    Layout (README of the golden data): ``[0:2]`` base angle/rate (fixed at
+    Layout (tests/data/octopus/README.md): ``[0:2]`` base angle/rate (fixed at
     θ = π/2, so U0 = (0, 0.5), L0 = (0, −0.5) at rest), then U1…U10 and L1…L10
     as (x, y, vx, vy).
     """
@@ -44,11 +33,11 @@ def golden_to_nodes(states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 @pytest.fixture(scope="session")
 def octopus_golden() -> dict[str, dict[str, np.ndarray]]:
     """All golden sequences: name → positions/velocities ``[201, 22, 2]``, actions."""
-    path = octopus_golden_dir()
-    if path is None:  # a missing reference must fail, not skip quietly
-        pytest.fail("shared/reference/octopus not found: set ACERJAX_SHARED")
+    files = sorted(OCTOPUS_GOLDEN_DIR.glob("*.npz"))
+    if not files:  # a missing reference must fail, not skip quietly
+        pytest.fail(f"no golden trajectories in {OCTOPUS_GOLDEN_DIR}")
     out = {}
-    for file in sorted(path.glob("*.npz")):
+    for file in files:
         data = np.load(file)
         positions, velocities = golden_to_nodes(data["states"])
         out[file.stem] = {

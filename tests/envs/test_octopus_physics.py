@@ -1,6 +1,6 @@
 """Octopus-arm physics against the ICML'06 golden trajectories and a NumPy reference.
 
-Golden data: ``shared/reference/octopus`` (recorded from the original 2006 jar,
+Golden data: ``tests/data/octopus`` (recorded from the original 2006 jar,
 which clamps all activations to [0, 1]). The dynamics amplify rounding (the
 square-root pressure law has an infinite slope at the rest area), so the main
 check is teacher-forced: every recorded state is stepped once with its action and

@@ -267,27 +267,56 @@ def test_sweep_layout_and_padding(sweeps):
         assert run["summary"]["env_steps_per_learner"] == 600
 
 
-# Per-learner geometric means of β over an episode, exp(Σ ln β / n), are
-# computed on a [learners-per-device] vector. XLA:CPU vectorizes that
-# elementwise loop differently for different vector lengths (jnp.log of the
-# same floats in arrays of 3 and of 1 differs in the last bit for ~15 % of
-# values; no XLA flag changes it), so with 6 learners on one device and 2 on
-# each of four these two columns may differ by an ulp or two. Everything else,
-# the learning itself included (returns, lengths, successes), is bit-identical.
+# Step-sizes are bit-identical across device counts only for a given CPU's code
+# generation. The per-episode geometric means of β, exp(Σ ln β / n), and the
+# current β are computed on [learners-per-device] vectors, and XLA:CPU
+# vectorizes those elementwise loops differently for different vector lengths
+# and instruction sets (jnp.log of the same floats in arrays of 3 and of 1
+# differs in the last bit for ~15 % of values; no XLA flag changes it). So with
+# 6 learners on one device and 2 on each of four, the step-size columns and
+# metrics (episode/… and train/…) may differ by a few ulps: they are compared
+# with STEP_SIZE_RTOL, about 8 float32 ulps. Everything else, the learning
+# itself included (returns, lengths, successes), must be bit-identical.
 _ULP_COLUMNS = ("actor_step_size", "critic_step_size")
+STEP_SIZE_RTOL = 1e-6
+
+
+def _is_step_size(name: str) -> bool:
+    """``episode/actor_step_size``, ``train/critic_step_size``, a CSV column …"""
+    return name.rsplit("/", 1)[-1] in _ULP_COLUMNS
+
+
+def test_step_size_metrics_are_recognised():
+    # The comparison below must catch the metrics of both groups.
+    for name in (
+        "episode/actor_step_size",
+        "train/actor_step_size",
+        "train/critic_step_size",
+        "critic_step_size",
+    ):
+        assert _is_step_size(name), name
+    assert not _is_step_size("train/actor_halvings")
+    assert not _is_step_size("episode/return")
 
 
 def test_per_learner_results_do_not_depend_on_the_device_count(sweeps):
     one, four = sweeps[1], sweeps[4]
     assert len(one["rows"]) == len(four["rows"])
     for a, b in zip(one["rows"], four["rows"], strict=True):
-        exact = {k: v for k, v in a.items() if k not in _ULP_COLUMNS}
+        exact = {k: v for k, v in a.items() if not _is_step_size(k)}
         assert exact == {k: b[k] for k in exact}
         for k in _ULP_COLUMNS:
-            np.testing.assert_allclose(float(a[k]), float(b[k]), rtol=1e-6)
+            np.testing.assert_allclose(
+                float(a[k]), float(b[k]), rtol=STEP_SIZE_RTOL, err_msg=k
+            )
+    assert {n for n in one["metrics"] if _is_step_size(n)} == {
+        f"{group}/{column}" for group in ("episode", "train") for column in _ULP_COLUMNS
+    }
     for name, value in one["metrics"].items():
-        if name.removeprefix("episode/") in _ULP_COLUMNS:
-            np.testing.assert_allclose(value, four["metrics"][name], rtol=1e-6)
+        if _is_step_size(name):
+            np.testing.assert_allclose(
+                value, four["metrics"][name], rtol=STEP_SIZE_RTOL, err_msg=name
+            )
         else:
             np.testing.assert_array_equal(value, four["metrics"][name], err_msg=name)
     for field in ("settings", "learners", "episodes_min", "faulted_learners"):
