@@ -1,8 +1,8 @@
 """Replay-intensity schedules ν(t): how many replay steps follow environment step t.
 
-The paper's eq. (18) is missing from our copy; the spec (§3) reconstructs it as
-a linear ramp, ν(t) = ⌊comp_steps · min(1, t / min_capacity)⌋, with t the
-number of tuples collected. The learner runs a *fixed-length* scan of
+The paper's eq. (18) is missing from our copy; ``docs/algorithm.md`` §2
+reconstructs it as a linear ramp, ν(t) = ⌊comp_steps · min(1, t / min_capacity)⌋,
+with t the number of tuples collected. The learner runs a *fixed-length* scan of
 ``comp_steps`` replay steps after every environment step and masks step j by
 ``j < ν(t)``: all learners of a vmapped batch then step in lock-step, and a
 masked step leaves the state bit-identical. A schedule is therefore any
@@ -38,7 +38,7 @@ class IntensitySchedule(abc.ABC):
 
 @dataclasses.dataclass(frozen=True)
 class LinearRamp(IntensitySchedule):
-    """ν(t) = ⌊comp_steps · min(1, t / min_capacity)⌋ (the spec's reconstruction).
+    """ν(t) = ⌊comp_steps · min(1, t / min_capacity)⌋ (docs/algorithm.md §2).
 
     Math:
       ν(t) = ⌊comp_steps · min(t, min_capacity) / min_capacity⌋, computed in
@@ -52,7 +52,8 @@ class LinearRamp(IntensitySchedule):
       50
 
     References:
-      Wawrzyński & Tanwani (2013), Section 5, eq. (18) [reconstructed, spec §3].
+      Wawrzyński & Tanwani (2013), Section 5, eq. (18) [reconstructed,
+      docs/algorithm.md §2].
     """
 
     min_capacity: int

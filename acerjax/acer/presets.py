@@ -1,4 +1,4 @@
-"""The paper's settings for the octopus arm and the half-cheetah (spec §4)."""
+"""The paper's octopus-arm and half-cheetah settings (docs/algorithm.md §6)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from acerjax.envs.base import Environment
 
 
 def octopus_preset(env: Environment | None = None, **overrides: Any) -> AcerConfig:
-    """The octopus-arm setting of Section 6.1.3 (spec §4).
+    """The octopus-arm setting of Section 6.1.3 (docs/algorithm.md §6).
 
     N_A = 50, N_C = 100, γ = α = 0.98, ρ = 0.8, b = 2, N = 10⁴, min_capacity =
     1000, comp_steps = 100, α₀ = 0.2 / 0.3, softmax over μ/10 with penalty

@@ -1,6 +1,6 @@
 r"""The fixed-point method of step-size estimation (Wawrzyński & Tanwani 2013).
 
-Algorithm 3 of the paper, reconstructed in ``shared/specs/fixed-point.md``: SGD
+Algorithm 3 of the paper, as implemented in ``docs/fixed_point.md``: SGD
 whose step-size β is held fixed over *estimation periods*. A period starts at a
 fixed point (the *anchor*) θ*; for every sample ξ the gradient estimate is taken
 at the current point θ and at θ* **with the same sample**, and the two sums
@@ -125,7 +125,7 @@ def check_hyperparams(hp: FixedPointHyperParams) -> None:
             if name == "n_min":
                 extra = (
                     " (a one-sample period has G == G*, so the instability test"
-                    " cannot fire; see the spec's notes)"
+                    " cannot fire; see docs/fixed_point.md §2)"
                 )
             raise ValueError(f"{name} must be {what}, got {value!r}{extra}")
     for name, allowed in (
@@ -382,8 +382,8 @@ def fixed_point(
     next point θ* − βG (computed from the state, so it does not depend on how
     ``params`` was produced; apart from rounding of ``params + updates``,
     :func:`fixed_point_params` gives it exactly). Choices marked
-    [reconstructed] are the spec's rebuild of parts missing from our copy of the
-    paper.
+    [reconstructed] are rebuilt (``docs/fixed_point.md`` §2) where our copy
+    of the paper is missing.
 
     Args:
       alpha0: α₀ > 0, level at which ‖G*−proj‖² is stabilised relative to

@@ -411,7 +411,7 @@ def _np_angle(a, b):
 
 
 def _np_observation(pos, vel, goal, mode):
-    """Spec §6 / paper Table 1, written directly from the definitions."""
+    """docs/octopus_arm.md §6 / paper Table 1, written from the definitions."""
     pos, vel, goal = (np.asarray(a, np.float64) for a in (pos, vel, goal))
     m = np.concatenate([constants.PAIR_MASSES, constants.PAIR_MASSES])
     pair = np.concatenate([np.arange(11), np.arange(11)])

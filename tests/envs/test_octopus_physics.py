@@ -104,7 +104,7 @@ def free_run_f64(octopus_golden):
 
 def test_free_run_first_steps_float64(free_run_f64):
     # Measured: ≤ 2e-8 over the first 5 steps (errors then grow to ~1e-2, see
-    # the golden README).
+    # tests/data/octopus/README.md).
     traj, want = free_run_f64
     err = np.abs(traj[:, :5] - want[:, :5]).max()
     assert err < 1e-6, err
@@ -121,7 +121,7 @@ def test_free_run_long_horizon_coarse(free_run_f64):
     assert np.all(np.abs(areas - 1.0) < 0.05)
 
 
-# --- independent NumPy reference of the force laws (spec §3, index tables) ---
+# --- independent NumPy reference of the force laws (docs/octopus_arm.md §3) ---
 
 
 def _unit(v):
@@ -130,7 +130,7 @@ def _unit(v):
 
 
 def _reference_accelerations(params, pos, vel, act):
-    """Loop-over-elements NumPy implementation of spec §2.4/§3 (float64)."""
+    """Loop-over-elements NumPy implementation of docs/octopus_arm.md §2.4/§3 (float64)."""
     force = np.zeros((22, 2))
     act = np.clip(act, 0.0, 1.0)
     r90 = lambda v: np.array([-v[1], v[0]])  # noqa: E731

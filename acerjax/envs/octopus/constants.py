@@ -1,6 +1,7 @@
 """Geometry, masses and index tables of the default octopus arm.
 
-Everything here is static structure of the dotRL / ICML'06 default arm (spec §2):
+Everything here is static structure of the dotRL / ICML'06 default arm
+(docs/octopus_arm.md §2):
 11 node pairs at ``(i, +0.5)`` (upper, dorsal) and ``(i, -0.5)`` (lower,
 ventral), pair 0 the fixed base; 10 unit-square compartments; 30 muscles.
 
@@ -26,9 +27,9 @@ ACTION_DIM = N_MUSCLES
 N_DISCRETE_ACTIONS = 6
 OBSERVATION_SIZE = 12
 
-# Base pair mass 1e100 (spec §2.1): the base is fixed for all practical purposes
-# (θ̈ ≤ 3e-100), so the physics never divides by it; it is kept here for
-# documentation only.
+# Base pair mass 1e100 (docs/octopus_arm.md §2.1): the base is fixed for all
+# practical purposes (θ̈ ≤ 3e-100), so the physics never divides by it; it is
+# kept here for documentation only.
 PAIR_MASSES = np.array(
     [
         1e100,
@@ -64,7 +65,7 @@ def lower(i: int) -> int:
     return N_PAIRS + i
 
 
-# Default pose: [22, 2] in node order, velocities 0 (spec §2.1).
+# Default pose: [22, 2] in node order, velocities 0 (docs/octopus_arm.md §2.1).
 INITIAL_POSITIONS = np.concatenate(
     [
         np.stack([np.arange(N_PAIRS, dtype=np.float64), np.full(N_PAIRS, 0.5)], -1),
@@ -73,7 +74,7 @@ INITIAL_POSITIONS = np.concatenate(
 )
 
 # Compartment k has vertices [d, dt, tv, v] = [U_k, U_{k+1}, L_{k+1}, L_k]
-# (clockwise in the default pose; spec §2.2).
+# (clockwise in the default pose; docs/octopus_arm.md §2.2).
 # Index tables are int32 so they index the same way with and without x64.
 COMPARTMENTS = np.array(
     [[upper(k), upper(k + 1), lower(k + 1), lower(k)] for k in range(N_COMPARTMENTS)],
@@ -81,7 +82,7 @@ COMPARTMENTS = np.array(
 )
 
 # Muscles in activation order [dorsal, transverse, ventral] per compartment,
-# base → tip, as (first node, second node) rows (spec §2.3, §5.1).
+# base → tip, as (first node, second node) rows (docs/octopus_arm.md §2.3, §5.1).
 MUSCLES = np.array(
     [
         pair
@@ -110,14 +111,17 @@ REST_LONGITUDINAL = np.stack(
 REST_TRANSVERSE = _edge_lengths(upper(_K + 1), lower(_K + 1))
 # "Width" of both longitudinal muscles of compartment k = initial |U_{k+1} − L_{k+1}|.
 WIDTH_LONGITUDINAL = np.tile(REST_TRANSVERSE, (2, 1))
-# Coefficient scales (spec §3.1): κ = μ · scale, longitudinal ½ w² / L0,
+# Coefficient scales (docs/octopus_arm.md §3.1): κ = μ · scale, longitudinal ½ w² / L0,
 # transverse L0.
 SCALE_LONGITUDINAL = 0.5 * WIDTH_LONGITUDINAL**2 / REST_LONGITUDINAL
 SCALE_TRANSVERSE = REST_TRANSVERSE
 
 
 def signed_areas_np(positions: np.ndarray) -> np.ndarray:
-    """Signed compartment areas ½ (x_tv − x_d) × (x_dt − x_v) (NumPy; spec §3.2)."""
+    """Signed compartment areas ½ (x_tv − x_d) × (x_dt − x_v) (NumPy).
+
+    docs/octopus_arm.md §3.2.
+    """
     d, dt, tv, v = (positions[..., COMPARTMENTS[:, j], :] for j in range(4))
     a, b = tv - d, dt - v
     return 0.5 * (a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0])
@@ -138,7 +142,7 @@ def frame_weights(first_pair: int) -> np.ndarray:
 
 
 def action_table_p2() -> np.ndarray:
-    """The 6 discrete actions of spec §7, option P2, as activations ``[6, 30]``.
+    """The 6 discrete actions of docs/octopus_arm.md §7 as activations ``[6, 30]``.
 
     Rows: 1 all dorsal (curl up), 2 all ventral (curl down), 3 all transverse
     (elongate), 4 proximal dorsal + distal ventral, 5 proximal ventral + distal

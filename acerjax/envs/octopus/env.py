@@ -56,10 +56,11 @@ class OctopusArm(Environment[OctopusState, OctopusParams]):
 
     Args:
       actions: ``"discrete"`` (int32 index into ``params.action_table``, 6
-        actions, option P2 of the spec) or ``"continuous"`` (``[30]``
+        actions, docs/octopus_arm.md §7) or ``"continuous"`` (``[30]``
         activations, clamped to [0, 1]).
       observation: ``"paper"`` (Table 1 of the paper) or ``"dotrl"`` (the C#
-        port's variables, spec §6.1; see :mod:`acerjax.envs.octopus.observation`).
+        port's variables, docs/octopus_arm.md §6.2; see
+        :mod:`acerjax.envs.octopus.observation`).
 
     Example:
       >>> import jax
@@ -73,8 +74,8 @@ class OctopusArm(Environment[OctopusState, OctopusParams]):
       ((12,), False)
 
     References:
-      Wawrzyński & Tanwani (2013), §6.1, Table 1, eq. (19); spec
-      ``shared/specs/octopus-arm.md``.
+      Wawrzyński & Tanwani (2013), §6.1, Table 1, eq. (19);
+      ``docs/octopus_arm.md``.
     """
 
     def __init__(self, actions: str = "discrete", observation: str = "paper"):

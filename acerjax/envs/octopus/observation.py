@@ -17,8 +17,8 @@ compartments (pairs 5…10), frame 3 = the last compartment (pairs 9, 10); the
 frame-1 velocity is the mass-weighted V = Σ m v / Σ m, ṙ_1 = V·P̂_1 and
 φ̇_1 = (P_1 × V)/|P_1|² (an angular rate, per simulator time unit).
 
-``mode="dotrl"`` reproduces the dotRL C# port (spec §6.1) as its networks see
-it, ``(s − mean)/std``, in the C# index order: [r_g, φ_g, v_rad, v_tan,
+``mode="dotrl"`` reproduces the dotRL C# port (docs/octopus_arm.md §6.2) as its
+networks see it, ``(s − mean)/std``, in the C# index order: [r_g, φ_g, v_rad, v_tan,
 r_1 − r_g, φ_1 − φ_g, r_2 − r_g, φ_2 − φ_g, r_3 − r_g, φ_3 − φ_g, signs]; its
 frame 2 is pairs 4…10 (the last 6 compartments), its velocity Σ v / Σ m (the
 port's bug), v_rad = V·P̂_1, v_tan = (P̂_1 × V) (a linear speed), both 0 when

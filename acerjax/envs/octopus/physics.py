@@ -1,4 +1,4 @@
-"""Octopus-arm dynamics: forces, RK4, one control step (spec §2–§4).
+"""Octopus-arm dynamics: forces, RK4, one control step (docs/octopus_arm.md §2–§4).
 
 The arm is handled as per-coordinate ``[2, 11, *batch]`` arrays (row 0 the
 upper / dorsal nodes U0…U10, row 1 the lower / ventral nodes L0…L10, batch
@@ -89,7 +89,7 @@ class _Coefficients(NamedTuple):
 
 
 def _coefficients(phys: _Physical, batch_ndim: int = 0) -> _Coefficients:
-    """Muscle coefficients etc. from the physical parameters (spec §3.1).
+    """Muscle coefficients etc. from the physical parameters (docs/octopus_arm.md §3.1).
 
     Longitudinal κ = ½ μ w² / L0, transverse κ = μ L0, evaluated left to right as
     in the reference code. ``batch_ndim`` trailing batch axes are appended to the
@@ -146,7 +146,7 @@ _PAIR_REACTION = (
 
 
 def _safe_unit(ex: jax.Array, ey: jax.Array):
-    """``(|e|, e/|e|)`` with ``unit(0) = 0`` (spec notation)."""
+    """``(|e|, e/|e|)`` with ``unit(0) = 0`` (docs/octopus_arm.md notation)."""
     length = jnp.sqrt(ex * ex + ey * ey)
     nonzero = length > 0
     inv = jnp.where(nonzero, 1.0 / jnp.where(nonzero, length, 1.0), 0.0)
@@ -154,7 +154,7 @@ def _safe_unit(ex: jax.Array, ey: jax.Array):
 
 
 def _muscle_tension(coef, length, nx, ny, dvx, dvy, alpha, rest, ka, kp, kd):
-    """Contractile tension T of linear damped muscles (spec §3.1).
+    """Contractile tension T of linear damped muscles (docs/octopus_arm.md §3.1).
 
     ``T = (κ_A α + κ_P)(λ − λ_min)⁺ + κ_D (v_a − v_b)·n`` for a muscle whose
     unit vector ``n`` points from node a to node b (``(dvx, dvy) = v_a − v_b``);
@@ -178,7 +178,9 @@ def _pad_dist(a: jax.Array) -> jax.Array:
 
 
 def _accelerations(coef: _Coefficients, x, y, vx, vy, act_long, act_trans):
-    """Net force / mass on every node, ``[2, 11, *batch]`` per coordinate (spec §2.4).
+    """Net force / mass on every node, ``[2, 11, *batch]`` per coordinate.
+
+    Which forces act on which node: docs/octopus_arm.md §2.4.
 
     Args:
       coef: per-step constants.
@@ -223,8 +225,9 @@ def _accelerations(coef: _Coefficients, x, y, vx, vy, act_long, act_trans):
     )
     f_tr_x, f_tr_y = t_trans * t_nx, t_trans * t_ny  # on U_{k+1}; −f on L_{k+1}
 
-    # Pressure (spec §3.2): vertices d = U_k, dt = U_{k+1}, tv = L_{k+1}, v = L_k,
-    # A = ½ (tv − d) × (dt − v), p = sgn(A) sgn(q) √|q| with q = P(|A| − |A0|);
+    # Pressure (docs/octopus_arm.md §3.2): vertices d = U_k, dt = U_{k+1},
+    # tv = L_{k+1}, v = L_k; A = ½ (tv − d) × (dt − v),
+    # p = sgn(A) sgn(q) √|q| with q = P(|A| − |A0|);
     # vertex j gets p R270(x_{j+} − x_{j−}), R270(a, b) = (b, −a).
     d2x, d2y = x[1, 1:] - x[0, :-1], y[1, 1:] - y[0, :-1]  # tv − d
     d1x, d1y = x[0, 1:] - x[1, :-1], y[0, 1:] - y[1, :-1]  # dt − v
@@ -234,7 +237,8 @@ def _accelerations(coef: _Coefficients, x, y, vx, vy, act_long, act_trans):
     r1x, r1y = p * d1y, -p * d1x  # p R270(dt − v): + on d, − on tv
     r2x, r2y = p * d2y, -p * d2x  # p R270(tv − d): + on dt, − on v
 
-    # Axial water drag on U_{k+1}, L_{k+1} (spec §3.3), axis = unit(x_n − x_prox):
+    # Axial water drag on U_{k+1}, L_{k+1} (docs/octopus_arm.md §3.3),
+    # axis = unit(x_n − x_prox):
     # F = −μ_t |v_t| v_t â − μ_⊥ |v_⊥| v_⊥.
     nvx, nvy = vx[:, 1:], vy[:, 1:]
     v_tan = nvx * l_nx + nvy * l_ny
@@ -244,7 +248,7 @@ def _accelerations(coef: _Coefficients, x, y, vx, vy, act_long, act_trans):
     drag_x = drag_tan * l_nx - coef.mu_perp * v_per * per_x
     drag_y = drag_tan * l_ny - coef.mu_perp * v_per * per_y
 
-    # Repulsion from every other node closer than d_r (spec §3.5):
+    # Repulsion from every other node closer than d_r (docs/octopus_arm.md §3.5):
     # F_i += c_r / d^p_r · unit(x_i − x_j). Each unordered pair is evaluated once
     # (the pair (i, i + s mod 22) for s = 1…11, see _PAIR_PARTNER) and its
     # reaction added to the partner, which halves the transcendental work.
@@ -276,11 +280,11 @@ def _accelerations(coef: _Coefficients, x, y, vx, vy, act_long, act_trans):
     dist_x = trans_x - f_long_x + jnp.stack([r2x, -r1x]) + drag_x
     dist_y = trans_y - f_long_y + jnp.stack([r2y, -r1y]) + drag_y
     fx = _pad_prox(prox_x) + _pad_dist(dist_x) + rep_x
-    # Gravity −g m always, buoyancy +g m below the surface (spec §3.4).
+    # Gravity −g m always, buoyancy +g m below the surface (docs/octopus_arm.md §3.4).
     gravity = jnp.where(coef.surface - y > 0, 0.0, -coef.gravity_force)
     fy = _pad_prox(prox_y) + _pad_dist(dist_y) + rep_y + gravity
 
-    # a = F · (1/m); the base pair is fixed (mass 1e100, spec §2.5).
+    # a = F · (1/m); the base pair is fixed (mass 1e100, docs/octopus_arm.md §2.5).
     ax = jnp.where(coef.free, fx * coef.inv_masses, 0.0)
     ay = jnp.where(coef.free, fy * coef.inv_masses, 0.0)
     return ax, ay
@@ -392,9 +396,10 @@ def physics_step(
     """One control step: 25 RK4 substeps of h = 0.2 with activations held.
 
     ẋ = v, v̇ = F(x, v; α)/m with muscle, pressure (square-root law), quadratic
-    anisotropic drag, gravity/buoyancy and repulsion forces (spec §3); the base
-    pair is fixed. Runs in the dtype of ``positions``/``velocities`` (float64 if
-    the caller enabled x64 and passes float64, float32 otherwise). ``vmap`` it
+    anisotropic drag, gravity/buoyancy and repulsion forces
+    (docs/octopus_arm.md §3); the base pair is fixed. Runs in the dtype of
+    ``positions``/``velocities`` (float64 if the caller enabled x64 and passes
+    float64, float32 otherwise). ``vmap`` it
     for batches (its batching rule keeps the batch axis contiguous).
 
     Args:
@@ -417,7 +422,7 @@ def physics_step(
       ((22, 2), True)
 
     References:
-      Spec ``shared/specs/octopus-arm.md`` §3–§4 (ICML'06 octopus simulator).
+      ``docs/octopus_arm.md`` §3–§4 (the ICML'06 octopus simulator).
     """
     positions, velocities = jnp.asarray(positions), jnp.asarray(velocities)
     if positions.shape != (constants.N_NODES, 2):
@@ -440,7 +445,10 @@ def physics_step(
 
 
 def compartment_areas(positions: jax.typing.ArrayLike) -> jax.Array:
-    """Signed areas ``[10]`` (positive = default clockwise orientation; spec §3.2)."""
+    """Signed areas ``[10]`` (positive = default clockwise orientation).
+
+    docs/octopus_arm.md §3.2.
+    """
     x, y = _split(jnp.asarray(positions))
     d2x, d2y = x[1, 1:] - x[0, :-1], y[1, 1:] - y[0, :-1]
     d1x, d1y = x[0, 1:] - x[1, :-1], y[0, 1:] - y[1, :-1]

@@ -26,12 +26,12 @@ class OctopusParams:
     of the tree structure. Derived constants (muscle coefficients κ_A = ½ μ_A w²/L0
     …) are computed inside the physics, never stored here.
 
-    Defaults: dotRL / ICML'06 settings (spec §3), point task of Wawrzyński &
-    Tanwani (2013) §6.1 (goal ``r_g ∈ (7.5, 9.5)``, ``φ_g ∈ (−π/4, π/4)``,
-    500-step episodes), discrete action table P2 (spec §7).
+    Defaults: dotRL / ICML'06 settings (docs/octopus_arm.md §3), point task of
+    Wawrzyński & Tanwani (2013) §6.1 (goal ``r_g ∈ (7.5, 9.5)``, ``φ_g ∈ (−π/4, π/4)``,
+    500-step episodes), discrete action table of docs/octopus_arm.md §7.
     """
 
-    # Physics (spec §3).
+    # Physics (docs/octopus_arm.md §3).
     friction_tangential: float = 0.2
     friction_perpendicular: float = 1.0
     pressure: float = 10.0
@@ -44,7 +44,7 @@ class OctopusParams:
     repulsion_constant: float = 0.04
     repulsion_power: float = 2.3
     repulsion_threshold: float = 0.7
-    # Point task (paper §6.1, eq. 19; spec §5).
+    # Point task (paper §6.1, eq. 19; docs/octopus_arm.md §5).
     goal_radius_min: float = 7.5
     goal_radius_max: float = 9.5
     goal_angle_min: float = -math.pi / 4
@@ -53,9 +53,9 @@ class OctopusParams:
     terminal_reward: float = 0.0
     failure_reward: float = -10.0
     max_steps: int = 500
-    # Discrete actions: row i = activations [30] of action i (spec §7, P2).
+    # Discrete actions: row i = activations [30] of action i (docs/octopus_arm.md §7).
     action_table: jax.Array = struct.field(default_factory=_default_action_table)
-    # Static structure: integration (spec §4) and the start perturbation
+    # Static structure: integration (docs/octopus_arm.md §4) and the start perturbation
     # (rows ``start_actions`` of the action table held for a uniform number of
     # steps in [perturb_min_steps, perturb_max_steps]; max 0 disables it).
     # substep_unroll None = 1 on CPU (compile time), 5 on accelerators (each

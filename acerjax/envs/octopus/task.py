@@ -49,7 +49,7 @@ def tip_distance(positions: jax.Array, goal: jax.Array) -> jax.Array:
 
 
 def touches(positions: jax.Array, goal: jax.Array) -> jax.Array:
-    """Whether the goal lies strictly inside the last compartment (spec §5.3).
+    """Whether the goal lies strictly inside the last compartment (octopus_arm.md §5.3).
 
     The goal must be strictly right of every directed edge a→b of the cycle
     d→dt→tv→v→d: ``(g − x_a) × (x_b − x_a) > 0`` for all four edges (open
