@@ -7,7 +7,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-
 # Recorded from the original ICML 2006 simulator; see tests/data/octopus/README.md.
 OCTOPUS_GOLDEN_DIR = Path(__file__).parents[1] / "data" / "octopus"
 

@@ -130,7 +130,7 @@ def _unit(v):
 
 
 def _reference_accelerations(params, pos, vel, act):
-    """Loop-over-elements NumPy implementation of docs/octopus_arm.md §2.4/§3 (float64)."""
+    """Loop-over-elements NumPy version of docs/octopus_arm.md §2.4/§3 (float64)."""
     force = np.zeros((22, 2))
     act = np.clip(act, 0.0, 1.0)
     r90 = lambda v: np.array([-v[1], v[0]])  # noqa: E731
