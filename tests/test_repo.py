@@ -1,7 +1,10 @@
-"""Repository hygiene: the README's commands, CI and lint agree.
+"""Repository hygiene: the README's commands, CI and lint agree; a clone stands alone.
 
 CI must run exactly the README's test command; a drift between the two is a
-silent way to stop testing what users run.
+silent way to stop testing what users run. A clone into an empty folder must
+have everything it needs: no tracked file may point outside the repository,
+the tests find their data without environment variables, and the core install
+works without the optional ``mjx`` extra.
 """
 
 import pathlib
