@@ -1,4 +1,4 @@
-"""Exact oracles of the fixed-point method (spec §2 notes) and a NumPy reference.
+"""Exact oracles of the fixed-point method (docs/fixed_point.md §4), NumPy reference.
 
 On a noise-free 1-d quadratic J = aθ²/2 with n_min = 2 every period has n = 2:
 after two samples from θ*, G* = 2aθ*, G = aθ*(2 − βa), so
@@ -94,10 +94,10 @@ def test_max_scaling_freezes_when_anchor_gradient_shrinks(alpha0):
 
 
 def test_max_scaling_moves_only_on_periods_after_a_restart():
-    # Not in the spec's oracle list: under the restart protocol above, `max`
-    # does not stay frozen. Each restart brings ‖G*‖² back to its historical
-    # maximum, so the period right after it makes one damped update; β then
-    # still converges to 2√α₀, ~10x more slowly than `current`.
+    # Beyond the oracles of docs/fixed_point.md §4: under the restart protocol
+    # above, `max` does not stay frozen. Each restart brings ‖G*‖² back to its
+    # historical maximum, so the period right after it makes one damped update;
+    # β then still converges to 2√α₀, ~10x more slowly than `current`.
     a, alpha0 = 10.0, 0.2
     hp = FixedPointHyperParams(alpha0=alpha0, k0=0, scaling="max")
     state, trace = _run_quadratic(a, hp, steps=3000, restart_below=1e-4)
@@ -109,7 +109,7 @@ def test_max_scaling_moves_only_on_periods_after_a_restart():
     assert np.mean(ratio[ended] > 0.5) < 0.5  # most periods are frozen
 
 
-# -- An independent NumPy implementation of Algorithm 3 (spec §2), float64. ---
+# -- Algorithm 3 (docs/fixed_point.md §2) in NumPy, float64, written apart. --
 
 
 def _reference_fixed_point(
