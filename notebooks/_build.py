@@ -227,10 +227,15 @@ Algorithm 3). Its one requirement: each update also needs the gradient at the
 `grads_at_anchor`. This notebook
 
 1. fits an online linear regression and a small flax classifier next to SGD and
-   Adam,
-2. reads `state.step_size`,
-3. vmaps over seeds and over `alpha0` in one program,
-4. checkpoints the optimizer state with orbax.
+   Adam, reading `state.step_size`,
+2. vmaps over seeds and over `alpha0` in one program,
+3. checkpoints the optimizer state with orbax,
+4. uses the helpers that compute both gradients from one loss function
+   (`value_and_grads_at_anchor`, `nnx_value_and_grads_at_anchor`) in the usual
+   places: a plain Optax loop, gradient clipping (`chain_at_anchor`),
+   `optax.multi_transform` with one fixed point per parameter group,
+   `optax.inject_hyperparams` to change α₀ on the fly, flax `nnx.Optimizer`
+   and flax linen's `TrainState`.
 """),
     code(INSTALL),
     code(SIZE),
@@ -250,7 +255,7 @@ import acerjax
 STEPS = 500 if SMALL else 5_000
 """),
     md("""
-## 1. Online linear regression
+## 1a. Online linear regression
 
 One sample per step, from y = x·w + 0.1 noise. The loss is per sample, so
 `grads_at_anchor` is just the same `jax.grad` evaluated at `state.anchor`.
@@ -315,7 +320,7 @@ plt.close(fig)
 display(Image(filename="regression.png"))
 """),
     md("""
-## 2. A small flax classifier
+## 1b. A small flax classifier
 
 Two noisy interleaved half-moons, minibatches of 16 drawn on-line. The loss is
 the minibatch mean, so `grads_at_anchor` is the gradient of that same
@@ -379,7 +384,7 @@ for name, opt in {
     print(f"{name:20s} test accuracy {float(accuracy):.3f}{extra}")
 """),
     md("""
-## 3. vmap over seeds and `alpha0`
+## 2. vmap over seeds and `alpha0`
 
 The numeric keywords of `fixed_point` may be (traced) arrays, so one jitted
 program trains a grid of seeds × `alpha0`.
@@ -402,7 +407,7 @@ print("final ‖w − w*‖²:")
 print(np.asarray(final_errors))
 """),
     md("""
-## 4. Checkpoint the optimizer state with orbax
+## 3. Checkpoint the optimizer state with orbax
 
 `FixedPointState` is a NamedTuple of arrays (and the parameter pytree for the
 anchor and the sums), so orbax saves and restores it like any pytree; the
@@ -420,6 +425,207 @@ restored = checkpointer.restore(path / "opt_state", state)
 same = jax.tree.map(lambda a, b: bool(jnp.array_equal(a, b)), state, restored)
 print(type(restored).__name__, "restored bit for bit:", all(jax.tree.leaves(same)))
 print("restored β =", float(restored.step_size))
+"""),
+    md("""
+## 4. Both gradients from one loss function
+
+`acerjax.optim.value_and_grads_at_anchor(loss_fn, params, opt_state, *batch)`
+returns the loss at θ and the gradients at θ and at the anchor θ*, finding the
+anchor inside whatever state holds it (`optax.chain`, `inject_hyperparams`,
+`multi_transform`). A plain loop on a minibatch regression; a factory makes
+one jitted step per optimizer:
+"""),
+    code("""
+from acerjax.optim import (
+    chain_at_anchor,
+    fixed_point_states,
+    nnx_value_and_grads_at_anchor,
+    value_and_grads_at_anchor,
+)
+
+BATCHES = 200 if SMALL else 2_000
+
+
+def mse(params, x, y):
+    pred = jnp.tanh(x @ params["w1"]) @ params["w2"]
+    return jnp.mean((pred - y) ** 2)
+
+
+def batches(n, key=jax.random.key(4)):
+    for k in jax.random.split(key, n):
+        x = jax.random.normal(k, (32, 3))
+        yield x, jnp.sin(2 * x[:, :1]) + x[:, 1:2]
+
+
+init_params = {"w1": jax.random.normal(jax.random.key(5), (3, 16)),
+               "w2": jnp.zeros((16, 1))}
+
+
+def make_train_step(opt):
+    @jax.jit
+    def train_step(params, opt_state, x, y):
+        loss, g, g_anchor = value_and_grads_at_anchor(mse, params, opt_state, x, y)
+        updates, opt_state = opt.update(g, opt_state, params,
+                                        grads_at_anchor=g_anchor)
+        return optax.apply_updates(params, updates), opt_state, loss
+
+    return train_step
+
+
+def train(opt, n=BATCHES):
+    params, opt_state = init_params, opt.init(init_params)
+    train_step = make_train_step(opt)
+    for x, y in batches(n):
+        params, opt_state, loss = train_step(params, opt_state, x, y)
+    return params, opt_state, float(loss)
+
+
+_, opt_state, loss = train(acerjax.fixed_point())
+print(f"plain loop: loss {loss:.4f}, β = {float(opt_state.step_size):.4f}")
+"""),
+    md("""
+### Gradient clipping: `chain_at_anchor`, not `optax.chain`
+
+`optax.chain` hands every transform the same extra arguments: in
+`optax.chain(optax.clip_by_global_norm(c), fixed_point())` the clip changes
+g(θ, ξ) but `fixed_point` gets the unclipped g(θ*, ξ). While the clip is
+active the two sums disagree and the instability test halves β over and over.
+`chain_at_anchor` applies the transforms before the last to both gradients.
+"""),
+    code("""
+clip = optax.clip_by_global_norm(0.5)   # active on most of these batches
+for name, opt in {
+    "optax.chain": optax.chain(clip, acerjax.fixed_point()),
+    "chain_at_anchor": chain_at_anchor(clip, acerjax.fixed_point()),
+}.items():
+    _, opt_state, loss = train(opt)
+    fp = opt_state[1]   # both states are chain's tuple
+    print(f"{name} β = {float(fp.step_size):.3g} | halvings"
+          f" {int(fp.num_halvings)} | loss {loss:.4f}")
+"""),
+    md("""
+### One fixed point per parameter group: `optax.multi_transform`
+
+The paper trains actor and critic with one fixed-point module each (α₀ = 0.2
+and 0.3). With `multi_transform` each group's state holds its own anchor; the
+helper evaluates the gradient at the joint anchor (θ*_actor, θ*_critic).
+"""),
+    code("""
+groups = {"w1": "actor", "w2": "critic"}
+opt = optax.multi_transform(
+    {"actor": acerjax.fixed_point(alpha0=0.2),
+     "critic": acerjax.fixed_point(alpha0=0.3)}, groups)
+_, opt_state, loss = train(opt)
+for path, fp in fixed_point_states(opt_state):
+    print(f"{path}: β = {float(fp.step_size):.4f}")
+print(f"multi_transform loss {loss:.4f}")
+"""),
+    md("""
+### Reading and changing α₀ on the fly: `optax.inject_hyperparams`
+
+The numeric hyperparameters move into the state (`opt_state.hyperparams`);
+the option strings stay static.
+"""),
+    code("""
+opt = optax.inject_hyperparams(
+    acerjax.fixed_point, static_args=("scaling", "hbar_floor", "increment")
+)(alpha0=0.2)
+params, opt_state = init_params, opt.init(init_params)
+train_step = make_train_step(opt)
+betas = []
+for i, (x, y) in enumerate(batches(BATCHES)):
+    if i == BATCHES // 2:
+        opt_state.hyperparams["alpha0"] = jnp.asarray(0.6)   # larger β from here
+    params, opt_state, loss = train_step(params, opt_state, x, y)
+    betas.append(float(opt_state.inner_state.step_size))
+print("alpha0 now", float(opt_state.hyperparams["alpha0"]),
+      f"| β before the change {betas[BATCHES // 2 - 1]:.4f},"
+      f" at the end {betas[-1]:.4f}")
+"""),
+    md("""
+### flax `nnx.Optimizer`
+
+`nnx_value_and_grads_at_anchor(loss_fn, model, optimizer, *batch)` is the same
+for an `nnx` model; `optimizer.update(model, grads, grads_at_anchor=...)` hands
+the extra keyword to the transform. Both points see the same dropout keys.
+"""),
+    code("""
+from flax import nnx
+
+
+class Net(nnx.Module):
+    def __init__(self, rngs):
+        self.hidden = nnx.Linear(3, 16, rngs=rngs)
+        self.drop = nnx.Dropout(0.1, rngs=rngs)
+        self.out = nnx.Linear(16, 1, rngs=rngs)
+
+    def __call__(self, x):
+        return self.out(self.drop(jnp.tanh(self.hidden(x))))
+
+
+def net_loss(model, x, y):
+    return jnp.mean((model(x) - y) ** 2)
+
+
+net = Net(nnx.Rngs(0))
+optimizer = nnx.Optimizer(net, acerjax.fixed_point(), wrt=nnx.Param)
+
+
+@nnx.jit
+def nnx_step(net, optimizer, x, y):
+    loss, g, g_anchor = nnx_value_and_grads_at_anchor(net_loss, net, optimizer,
+                                                      x, y)
+    optimizer.update(net, g, grads_at_anchor=g_anchor)
+    return loss
+
+
+for x, y in batches(BATCHES):
+    loss = nnx_step(net, optimizer, x, y)
+beta = float(optimizer.opt_state.step_size[...])
+print(f"nnx β = {beta:.4f} | loss {float(loss):.4f}")
+"""),
+    md("""
+### flax linen `TrainState`
+
+`TrainState.apply_gradients` calls `tx.update` without extra arguments; a
+subclass passes the anchor's gradient on.
+"""),
+    code("""
+from flax.training import train_state
+
+
+class FixedPointTrainState(train_state.TrainState):
+    def apply_gradients(self, *, grads, grads_at_anchor, **kwargs):
+        updates, opt_state = self.tx.update(
+            grads, self.opt_state, self.params, grads_at_anchor=grads_at_anchor)
+        return self.replace(step=self.step + 1,
+                            params=optax.apply_updates(self.params, updates),
+                            opt_state=opt_state, **kwargs)
+
+
+ts = FixedPointTrainState.create(
+    apply_fn=model.apply,
+    params=model.init(jax.random.key(6), jnp.zeros((1, 2))),   # the MLP of 1b
+    tx=acerjax.fixed_point(),
+)
+
+
+@jax.jit
+def linen_step(ts, x, label):
+    def loss_fn(params, x, label):
+        logits = ts.apply_fn(params, x)
+        return optax.softmax_cross_entropy_with_integer_labels(logits, label).mean()
+
+    loss, g, g_anchor = value_and_grads_at_anchor(loss_fn, ts.params, ts.opt_state,
+                                                  x, label)
+    return ts.apply_gradients(grads=g, grads_at_anchor=g_anchor), loss
+
+
+for key in jax.random.split(jax.random.key(7), STEPS):
+    ts, loss = linen_step(ts, *moons(key, 16))
+accuracy = jnp.mean(jnp.argmax(ts.apply_fn(ts.params, x_test), -1) == label_test)
+print(f"linen TrainState: step {int(ts.step)}, β = {float(ts.opt_state.step_size):.4f},"
+      f" moons accuracy {float(accuracy):.3f}")
 """),
 ]
 

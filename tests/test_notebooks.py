@@ -110,6 +110,19 @@ def test_fixed_point_optax(tmp_path, monkeypatch):
     assert "FixedPointState restored bit for bit: True" in out
     assert (tmp_path / "fixed_point_ckpt" / "opt_state").is_dir()
     assert _has_image(nb, "image/png")
+    # Clipping: optax.chain clips g but not g* and halves β far more often
+    # than chain_at_anchor, which clips both.
+    plain = float(out.split("optax.chain β =")[1].split()[0])
+    fair = float(out.split("chain_at_anchor β =")[1].split()[0])
+    assert 0 < plain < 0.1 * fair
+    # One fixed point per group of multi_transform, each with its own β.
+    assert out.count("MaskedState.inner_state: β =") == 2
+    # inject_hyperparams: α₀ changed mid-run.
+    assert "alpha0 now 0.6" in out
+    for name in ("nnx β =", "linen TrainState: step"):
+        assert name in out, name
+    accuracy = float(out.split("moons accuracy")[1].split()[0])
+    assert accuracy > 0.6  # two classes; chance is 0.5
 
 
 def test_sweeps(tmp_path, monkeypatch):
