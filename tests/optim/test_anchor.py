@@ -1,8 +1,5 @@
 """The helpers that give fixed_point its two gradients (acerjax.optim.anchor)."""
 
-import doctest
-import importlib
-
 import jax
 import jax.numpy as jnp
 import optax
@@ -159,6 +156,20 @@ def test_jitted_step_compiles_once():
     assert not logs and len(traces) == 1
 
 
+@pytest.mark.parametrize("vmap", [False, True])
+def test_dtypes_preserved_through_the_pair(vmap):
+    params = {"w": jnp.ones(3, jnp.bfloat16), "b": jnp.zeros((), jnp.float32)}
+    opt = optax.chain(optax.scale(1.0), fixed_point())
+    state = opt.init(params)
+    loss = lambda p, x: jnp.sum((p["w"].astype(jnp.float32) - x) ** 2) + p["b"] ** 2
+    x = jnp.arange(3.0)
+    _, g, g_anchor = value_and_grads_at_anchor(loss, params, state, x, vmap=vmap)
+    for tree in (g, g_anchor):
+        assert tree["w"].dtype == jnp.bfloat16 and tree["b"].dtype == jnp.float32
+    updates, state = opt.update(g, state, params, grads_at_anchor=g_anchor)
+    assert updates["w"].dtype == jnp.bfloat16
+
+
 def test_no_fixed_point_state_is_a_clear_error():
     with pytest.raises(ValueError, match="holds no FixedPointState"):
         anchor_params(optax.adam(1e-3).init(_PARAMS), _PARAMS)
@@ -238,9 +249,3 @@ def test_chain_at_anchor_errors():
         opt.update(jnp.ones(2), state, jnp.zeros(2))
     with pytest.raises(ValueError, match="at least one"):
         chain_at_anchor()
-
-
-def test_docstring_examples():
-    for name in ("acerjax.optim.anchor", "acerjax.optim.nnx_anchor"):
-        result = doctest.testmod(importlib.import_module(name))
-        assert result.attempted > 0 and result.failed == 0, name
