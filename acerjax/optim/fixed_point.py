@@ -420,7 +420,8 @@ def fixed_point(
 
     ``update(grads, state, params, *, grads_at_anchor)`` takes ``grads`` =
     g(θ, ξ) at ``params`` and ``grads_at_anchor`` = g(``state.anchor``, ξ) for
-    the same sample. The returned updates move ``params`` to the algorithm's
+    the same sample (:func:`~acerjax.optim.value_and_grads_at_anchor` computes
+    both from a loss function). The returned updates move ``params`` to the algorithm's
     next point θ* − βG (computed from the state, so it does not depend on how
     ``params`` was produced; apart from rounding of ``params + updates``,
     :func:`fixed_point_params` gives it exactly). Choices marked
@@ -501,7 +502,9 @@ def fixed_point(
                 "fixed_point.update needs grads_at_anchor=g(state.anchor, ξ): the"
                 " gradient estimate at the anchor θ* for the same sample ξ as"
                 " `updates`, e.g. update(g, state, params,"
-                " grads_at_anchor=grad_fn(state.anchor, batch))."
+                " grads_at_anchor=grad_fn(state.anchor, batch));"
+                " acerjax.optim.value_and_grads_at_anchor computes both, also"
+                " inside optax.chain / multi_transform."
             )
         if params is None:
             raise ValueError(
