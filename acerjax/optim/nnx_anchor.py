@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import jax
-from flax import nnx
 
 from acerjax.optim.anchor import anchor_params, value_and_grad_pair
+
+if TYPE_CHECKING:
+    from flax import nnx
 
 
 def nnx_value_and_grads_at_anchor(
@@ -58,6 +60,8 @@ def nnx_value_and_grads_at_anchor(
       >>> print(int(optimizer.opt_state.count[...]))
       1
     """
+    from flax import nnx  # here: importing flax.nnx takes ~2 s, few users need it
+
     graphdef, params, rest = nnx.split(model, optimizer.wrt, ..., graph=optimizer.graph)
     pure_params = nnx.as_pure(params)
     anchor = anchor_params(nnx.as_pure(optimizer.opt_state), pure_params)
@@ -84,4 +88,6 @@ def nnx_value_and_grads_at_anchor(
 
 
 def _is_variable(x: Any) -> bool:
+    from flax import nnx
+
     return isinstance(x, nnx.Variable)
