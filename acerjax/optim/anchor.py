@@ -81,7 +81,7 @@ def anchor_params(opt_state: Any, params: Any) -> Any:
         leaves = jax.tree.leaves(state.anchor, is_leaf=is_masked)
         try:
             ids = anchor_def.flatten_up_to(leaf_ids)
-        except ValueError:
+        except (ValueError, TypeError):
             ids = [None] * len(leaves)
         for a, i in zip(leaves, ids, strict=True):
             if is_masked(a):
@@ -93,10 +93,11 @@ def anchor_params(opt_state: Any, params: Any) -> Any:
                     f"  params: {describe(params)}"
                 )
             if i in owner:
+                where = jax.tree_util.tree_flatten_with_path(params)[0][i][0]
                 raise ValueError(
-                    f"parameter {i} of params has two fixed-point states (at"
-                    f" opt_state{owner[i]} and opt_state{path}); give each"
-                    " parameter one fixed_point transform."
+                    f"params{jax.tree_util.keystr(where)} has two fixed-point"
+                    f" states (at opt_state{owner[i]} and opt_state{path}); give"
+                    " each parameter one fixed_point transform."
                 )
             owner[i] = path
             anchor[i] = a
