@@ -8,12 +8,12 @@ replay", Neural Networks 41 (2013). The sub-packages:
 - :mod:`acerjax.envs` — environments (octopus arm; MJX half-cheetah in
   :mod:`acerjax.envs.cheetah`, imported on demand).
 - :mod:`acerjax.peers` — Brax's PPO and SAC on the half-cheetah.
+- :mod:`acerjax.experiment` — chunked, checkpointed sweeps.
+- :mod:`acerjax.analysis` — learning curves and paper-style figures.
 
 The half-cheetah and the peers need the optional ``mjx`` extra
 (``pip install 'acerjax[mjx]'``: MuJoCo, MJX, Brax); everything else works
 with the core install.
-- :mod:`acerjax.experiment` — chunked, checkpointed sweeps.
-- :mod:`acerjax.analysis` — learning curves and paper-style figures.
 """
 
 from acerjax._extras import install_import_guard
@@ -27,7 +27,15 @@ from acerjax.acer import (
     octopus_preset,
     randomized_truncated_coefficient,
 )
-from acerjax.optim import FixedPointState, fixed_point
+from acerjax.optim import (
+    FixedPointState,
+    anchor_params,
+    chain_at_anchor,
+    fixed_point,
+    fixed_point_states,
+    nnx_value_and_grads_at_anchor,
+    value_and_grads_at_anchor,
+)
 
 # Importing the half-cheetah or the peers without the ``mjx`` extra raises an
 # ImportError naming ``pip install 'acerjax[mjx]'``.
@@ -37,12 +45,17 @@ __all__ = [
     "AcerConfig",
     "AcerHParams",
     "FixedPointState",
+    "anchor_params",
+    "chain_at_anchor",
     "fixed_point",
+    "fixed_point_states",
     "half_cheetah_preset",
     "hparam_grid",
     "make_learner",
     "make_train",
+    "nnx_value_and_grads_at_anchor",
     "octopus_preset",
     "randomized_truncated_coefficient",
+    "value_and_grads_at_anchor",
 ]
 __version__ = "0.1.0"
