@@ -30,7 +30,6 @@ import numpy as np
 
 from acerjax.acer import hparam_grid, make_learner, octopus_preset
 from acerjax.experiment.checkpoint import save_checkpoint
-from acerjax.experiment.cli import add_build_flags, with_build_flags
 
 
 def _time_chunk(config, hparams, keys, chunk_steps, repeats):
@@ -57,10 +56,9 @@ def main(argv=None):
     p.add_argument("--chunk-steps", type=int, default=1000)
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--json", default=None)
-    add_build_flags(p)
     args = p.parse_args(argv)
 
-    config = with_build_flags(octopus_preset(comp_steps=args.comp_steps), args)
+    config = octopus_preset(comp_steps=args.comp_steps)
     hparams, names = hparam_grid(
         config.hparams, [float(c) for c in args.constants], num_seeds=args.seeds
     )

@@ -16,21 +16,14 @@ physics and can blow up.
 from __future__ import annotations
 
 from acerjax.acer import LinearRamp, half_cheetah_preset
-from acerjax.envs.cheetah import HalfCheetah
-from acerjax.experiment.cli import (
-    pick,
-    run_sweep_from_args,
-    sweep_parser,
-    with_build_flags,
-)
-from acerjax.experiment.sharding import maybe_initialize_distributed
-from acerjax.experiment.sweep import SweepSpec, parse_constants
+from acerjax.experiment.cli import SweepScript, pick, positive_int
+from acerjax.experiment.sweep import SweepSpec
 
 SIZES = {
     "small": dict(
         seeds=2,
         env_steps=20_000,
-        constants=("1e-5",),
+        constants=(1e-5,),
         comp_steps=10,
         buffer_size=20_000,
         chunk_steps=2000,
@@ -38,7 +31,7 @@ SIZES = {
     "paper": dict(
         seeds=10,
         env_steps=1_000_000,
-        constants=("1e-3", "1e-4", "1e-5", "1e-6"),
+        constants=(1e-3, 1e-4, 1e-5, 1e-6),
         comp_steps=30,
         buffer_size=100_000,
         chunk_steps=20_000,
@@ -46,33 +39,37 @@ SIZES = {
 }
 
 
-def main(argv=None):
-    # Before any JAX computation: joins a multi-process run when launched as
-    # one (docs/scaling.md); a no-op otherwise.
-    maybe_initialize_distributed()
-    p = sweep_parser(__doc__.splitlines()[0], SIZES)
-    p.add_argument("--env-steps", type=int, help="environment steps per learner")
-    p.add_argument("--buffer-size", type=int, help="replay database size")
-    p.add_argument("--solver-iterations", type=int, default=4)
-    p.add_argument("--ls-iterations", type=int, default=8)
-    args = p.parse_args(argv)
-    size = SIZES[args.size]
-    env_steps = pick(args, size, "env_steps")
-    env = HalfCheetah(
+def add_flags(p):
+    p.add_argument(
+        "--env-steps", type=positive_int, help="environment steps per learner"
+    )
+    p.add_argument("--buffer-size", type=positive_int, help="replay database size")
+    p.add_argument("--solver-iterations", type=positive_int, default=4)
+    p.add_argument("--ls-iterations", type=positive_int, default=8)
+
+
+def make_env(args):
+    """The half-cheetah the flags describe (imports MuJoCo: only when run)."""
+    from acerjax.envs.cheetah import HalfCheetah
+
+    return HalfCheetah(
         solver_iterations=args.solver_iterations, ls_iterations=args.ls_iterations
     )
+
+
+def build_spec(args, size) -> SweepSpec:
+    env_steps = pick(args, size, "env_steps")
     config = half_cheetah_preset(
-        env,
+        make_env(args),
         comp_steps=pick(args, size, "comp_steps"),
         buffer_size=pick(args, size, "buffer_size"),
         intensity=LinearRamp(min_capacity=100),
         max_episodes=env_steps // 1000 + 2,
     )
-    config = with_build_flags(config, args)
-    spec = SweepSpec(
+    return SweepSpec(
         name="cheetah",
         config=config,
-        constants=parse_constants(pick(args, size, "constants")),
+        constants=tuple(pick(args, size, "constants")),
         include_fixed_point=not args.no_fixed_point,
         seeds=pick(args, size, "seeds"),
         episodes=None,
@@ -80,8 +77,17 @@ def main(argv=None):
         chunk_steps=pick(args, size, "chunk_steps"),
         seed=args.seed,
     )
-    run_sweep_from_args(spec, args, default_out=f"runs/cheetah-{args.size}", smooth=3)
+
+
+SCRIPT = SweepScript(
+    name="cheetah",
+    description=__doc__.splitlines()[0],
+    sizes=SIZES,
+    add_flags=add_flags,
+    build_spec=build_spec,
+    smooth=3,
+)
 
 
 if __name__ == "__main__":
-    main()
+    SCRIPT.main()

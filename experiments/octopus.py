@@ -16,20 +16,14 @@ performance. ``--size paper`` is the paper's setting (10 seeds, constants
 from __future__ import annotations
 
 from acerjax.acer import LinearRamp, octopus_preset
-from acerjax.experiment.cli import (
-    pick,
-    run_sweep_from_args,
-    sweep_parser,
-    with_build_flags,
-)
-from acerjax.experiment.sharding import maybe_initialize_distributed
-from acerjax.experiment.sweep import SweepSpec, parse_constants
+from acerjax.experiment.cli import SweepScript, pick, positive_int
+from acerjax.experiment.sweep import SweepSpec
 
 SIZES = {
     "small": dict(
         seeds=2,
         episodes=30,
-        constants=("1e-2", "1e-3"),
+        constants=(1e-2, 1e-3),
         comp_steps=20,
         min_capacity=200,
         chunk_steps=1000,
@@ -37,45 +31,56 @@ SIZES = {
     "paper": dict(
         seeds=10,
         episodes=240,
-        constants=("1e-1", "1e-2", "1e-3", "1e-4"),
+        constants=(1e-1, 1e-2, 1e-3, 1e-4),
         comp_steps=100,
         min_capacity=1000,
         chunk_steps=5000,
     ),
 }
 
+# An episode ends at the goal or after this many steps (OctopusArm's default).
+STEPS_PER_EPISODE = 500
 
-def main(argv=None):
-    # Before any JAX computation: joins a multi-process run when launched as
-    # one (docs/scaling.md); a no-op otherwise.
-    maybe_initialize_distributed()
-    p = sweep_parser(__doc__.splitlines()[0], SIZES)
-    p.add_argument("--episodes", type=int, help="episodes per learner")
+
+def add_flags(p):
+    p.add_argument("--episodes", type=positive_int, help="episodes per learner")
     p.add_argument(
-        "--max-steps", type=int, help="env steps per learner at most (episodes × 500)"
+        "--max-steps",
+        type=positive_int,
+        help=f"env steps per learner at most (default episodes × {STEPS_PER_EPISODE})",
     )
-    args = p.parse_args(argv)
-    size = SIZES[args.size]
+
+
+def build_spec(args, size) -> SweepSpec:
     episodes = pick(args, size, "episodes")
     config = octopus_preset(
         comp_steps=pick(args, size, "comp_steps"),
         intensity=LinearRamp(min_capacity=size["min_capacity"]),
         max_episodes=episodes + 50,
     )
-    config = with_build_flags(config, args)
-    spec = SweepSpec(
+    return SweepSpec(
         name="octopus",
         config=config,
-        constants=parse_constants(pick(args, size, "constants")),
+        constants=tuple(pick(args, size, "constants")),
         include_fixed_point=not args.no_fixed_point,
         seeds=pick(args, size, "seeds"),
         episodes=episodes,
-        env_steps=args.max_steps or episodes * 500,
+        env_steps=episodes * STEPS_PER_EPISODE
+        if args.max_steps is None
+        else args.max_steps,
         chunk_steps=pick(args, size, "chunk_steps"),
         seed=args.seed,
     )
-    run_sweep_from_args(spec, args, default_out=f"runs/octopus-{args.size}")
+
+
+SCRIPT = SweepScript(
+    name="octopus",
+    description=__doc__.splitlines()[0],
+    sizes=SIZES,
+    add_flags=add_flags,
+    build_spec=build_spec,
+)
 
 
 if __name__ == "__main__":
-    main()
+    SCRIPT.main()

@@ -59,7 +59,6 @@ from acerjax.acer import (
     octopus_preset,
     stack_hparams,
 )
-from acerjax.experiment.cli import add_build_flags, with_build_flags
 from acerjax.experiment.runner import run_chunks
 
 SIZES = {
@@ -184,7 +183,7 @@ def run_family(config, family, seeds, args, log):
       [S, seeds], timing)``, timing in seconds (whole family; first chunk,
       which includes the compilation).
     """
-    config = with_build_flags(config.replace(step_rule=family.rule), args)
+    config = config.replace(step_rule=family.rule)
     learner = make_learner(config)
     settings = [
         config.hparams.replace(
@@ -314,7 +313,6 @@ def main(argv=None):
         " a CPU (compute-bound: every learner would pay for every method)",
     )
     p.add_argument("--ckpt-dir", help="checkpoints (default OUT/ckpt); rerun resumes")
-    add_build_flags(p)
     args = p.parse_args(argv)
     if args.programs is None:
         args.programs = "mixed" if jax.default_backend() == "gpu" else "separate"

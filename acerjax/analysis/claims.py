@@ -249,7 +249,19 @@ def markdown_tables(
             f"| {_fmt(s.length_mean, '.0f')} | {_fmt(s.success_length, '.0f')} "
             f"| {_fmt(s.actor_step_size, '.2e')} | {_fmt(s.critic_step_size, '.2e')} |"
         )
-    lines += ["", "| fixed point vs | episodes | Δ return | z | verdict |"]
+    return "\n".join(lines) + "\n\n" + verdict_table(stats, diverged=diverged)
+
+
+def verdict_table(
+    stats: Sequence[StageStats], *, diverged: Collection[str] = ()
+) -> str:
+    """Markdown: the fixed point against each constant, stage by stage.
+
+    One row per constant and stage: the fixed point's advantage in mean
+    return, its size in standard errors ``z`` and the verdict (see
+    :func:`compare_to_constants`).
+    """
+    lines = ["| fixed point vs | episodes | Δ return | z | verdict |"]
     lines.append("|---|---|---:|---:|---|")
     for c in compare_to_constants(stats, diverged=diverged):
         lines.append(

@@ -34,8 +34,10 @@ def _style(c: SettingCurves) -> dict:
     return {"lw": 1.2, "label": c.setting.replace("const_", "β = ")}
 
 
-def _save(fig, out_dir: pathlib.Path, name: str) -> pathlib.Path:
+def _save(fig, out_dir: pathlib.Path, name: str, title: str) -> pathlib.Path:
     path = out_dir / f"{name}.png"
+    if title:
+        fig.axes[0].set_title(title, fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     return path
@@ -49,6 +51,7 @@ def plot_sweep(
     x_label: str = "episode",
     with_success: bool = True,
     diverged: Collection[str] = (),
+    title: str = "",
 ) -> list[pathlib.Path]:
     """Writes the paper's figures for one sweep as PNG files.
 
@@ -61,6 +64,8 @@ def plot_sweep(
       diverged: settings whose every run became non-finite and was frozen
         (fault isolation): listed in the legends as "(all runs diverged)"
         with no curve, rather than drawn from the few episodes they finished.
+      title: what run the figures show and the smoothing used (e.g.
+        ``acerjax.experiment.sweep.figure_title``), drawn above each plot.
 
     Returns:
       The paths written: ``{prefix}_return``, ``_efficiency``, ``_duration``,
@@ -83,7 +88,7 @@ def plot_sweep(
         ax.plot(c.episode, c.return_mean, **_style(c))
     ax.set(xlabel=x_label, ylabel="average reward (episode return)")
     legend(ax)
-    paths.append(_save(fig, out, f"{prefix}_return"))
+    paths.append(_save(fig, out, f"{prefix}_return", title))
 
     if with_success:
         fig = Figure(figsize=(6, 4))
@@ -93,7 +98,7 @@ def plot_sweep(
         ax.set(xlabel=x_label, ylabel="efficiency (ratio of runs reaching the goal)")
         ax.set_ylim(-0.02, 1.02)
         legend(ax)
-        paths.append(_save(fig, out, f"{prefix}_efficiency"))
+        paths.append(_save(fig, out, f"{prefix}_efficiency", title))
 
     fig = Figure(figsize=(6, 4))
     ax = fig.subplots()
@@ -101,7 +106,7 @@ def plot_sweep(
         ax.plot(c.episode, c.length_mean, **_style(c))
     ax.set(xlabel=x_label, ylabel="duration [steps]")
     legend(ax)
-    paths.append(_save(fig, out, f"{prefix}_duration"))
+    paths.append(_save(fig, out, f"{prefix}_duration", title))
 
     if _FIXED_POINT in curves:
         fp = curves[_FIXED_POINT]
@@ -117,7 +122,7 @@ def plot_sweep(
             )
             ax.set(xlabel=x_label, ylabel=label)
             ax.legend(fontsize=8)
-            paths.append(_save(fig, out, f"{prefix}_{name}"))
+            paths.append(_save(fig, out, f"{prefix}_{name}", title))
 
         fig = Figure(figsize=(6, 4))
         ax = fig.subplots()
@@ -125,5 +130,5 @@ def plot_sweep(
         ax.semilogy(fp.episode, fp.critic_step_size, label="critic")
         ax.set(xlabel=x_label, ylabel="step-size (geometric mean, eq. 21)")
         ax.legend(fontsize=8)
-        paths.append(_save(fig, out, f"{prefix}_step_sizes"))
+        paths.append(_save(fig, out, f"{prefix}_step_sizes", title))
     return paths

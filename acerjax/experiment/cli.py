@@ -1,42 +1,77 @@
-"""Command-line flags shared by the sweep scripts in ``experiments/``."""
+"""The scaffold of the sweep scripts in ``experiments/``: flags, checks, run, report.
+
+A script describes itself as a :class:`SweepScript` (its size presets, its own
+flags and how to build a :class:`~acerjax.experiment.sweep.SweepSpec` from the
+parsed flags); :meth:`SweepScript.main` does the rest alike for every script:
+it parses and checks the flags (bad input is one line on stderr and exit
+status 2, naming the flag), runs or resumes the sweep, and prints where the
+results went, the fixed point's per-stage verdicts and the wall time.
+"""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import pathlib
-from collections.abc import Mapping
-from typing import Any
+import re
+import sys
+import time
+from collections.abc import Callable, Mapping
+from typing import IO, Any
 
 
-def sweep_parser(description: str, sizes: Mapping[str, Mapping[str, Any]]):
-    """An ``ArgumentParser`` with the flags every sweep script takes.
+class SweepParser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line and that reads ``-1e-2``.
 
-    ``--size`` picks a preset from ``sizes``; every other flag left unset falls
-    back to that preset (see :func:`pick`).
+    argparse takes ``-1e-2`` for an unknown flag (it knows only ``-1`` and
+    ``-.5`` as negative numbers), so ``--constants -1e-2`` would fail with
+    "unrecognized arguments"; here any word starting ``-<digit>`` or
+    ``-.<digit>`` is a value, which the flag's check then accepts or refuses.
     """
-    p = argparse.ArgumentParser(description=description)
-    p.add_argument("--size", choices=sorted(sizes), default="small")
-    p.add_argument("--seeds", type=int, help="runs per setting")
-    p.add_argument("--constants", nargs="*", help="constant step-sizes, e.g. 1e-2")
-    p.add_argument("--no-fixed-point", action="store_true")
-    p.add_argument("--comp-steps", type=int, help="replay steps per env step")
-    p.add_argument("--chunk-steps", type=int, help="env steps per checkpoint")
-    p.add_argument("--out", default=None, help="results folder")
-    p.add_argument("--ckpt-dir", default=None, help="checkpoint folder")
-    p.add_argument(
-        "--no-resume", action="store_true", help="refuse to start if checkpoints exist"
-    )
-    p.add_argument("--seed", type=int, default=0, help="base PRNG seed")
-    add_build_flags(p)
-    bar = p.add_mutually_exclusive_group()
-    bar.add_argument("--no-progress", action="store_true")
-    bar.add_argument(
-        "--progress",
-        action="store_true",
-        help="draw the bar even when stderr is no terminal (logs of remote runs)",
-    )
-    return p
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-\.?\d")
+
+    def error(self, message: str):
+        """Exits with status 2 after one line: ``prog: error: message``."""
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1."""
+    return _int_at_least(text, 1)
+
+
+def nonnegative_int(text: str) -> int:
+    """An argparse type: an integer >= 0."""
+    return _int_at_least(text, 0)
+
+
+def _int_at_least(text: str, minimum: int) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < minimum:
+        raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+    return value
+
+
+def step_size(text: str) -> float:
+    """An argparse type: a finite step-size > 0, e.g. ``1e-2``."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a number such as 1e-2, got {text!r}"
+        ) from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(
+            f"a constant step-size must be a finite number > 0, got {text}"
+        )
+    return value
 
 
 def pick(args: argparse.Namespace, size: Mapping[str, Any], name: str) -> Any:
@@ -45,60 +80,182 @@ def pick(args: argparse.Namespace, size: Mapping[str, Any], name: str) -> Any:
     return size[name] if value is None else value
 
 
-def add_build_flags(p: argparse.ArgumentParser) -> None:
-    """``--gradient-from``, ``--contraction``, ``--replay-unroll``: the replay build."""
-    p.add_argument(
-        "--gradient-from",
-        choices=("auto", "sample", "window", "explicit"),
-        help="how a replay step gets its gradients (AcerConfig.gradient_from)",
-    )
-    p.add_argument(
-        "--contraction",
-        choices=("dot", "reduce"),
-        help="explicit perceptron layers as matmuls or reductions"
-        " (AcerConfig.contraction)",
-    )
-    p.add_argument(
-        "--replay-unroll",
-        type=int,
-        help="unroll factor of the replay scan (AcerConfig.replay_unroll)",
-    )
+@dataclasses.dataclass(frozen=True)
+class SweepScript:
+    """One sweep script: what differs between ``octopus.py`` and ``cheetah.py``.
 
-
-def with_build_flags(config, args: argparse.Namespace):
-    """``config`` with the build flags (``add_build_flags``) applied if given.
-
-    Same learner, different kernels (``docs/bench_replay.md``); the config
-    re-validates, so a bad combination is refused before anything compiles.
+    Attributes:
+      name: the sweep's name (file prefix of its results, default folder
+        ``runs/{name}-{size}``).
+      description: the ``--help`` text's first line.
+      sizes: ``{size name: preset}``; a preset holds the defaults of
+        ``seeds``, ``constants`` (floats), ``comp_steps``, ``chunk_steps`` and
+        whatever ``build_spec`` reads. ``"small"`` is the default size.
+      add_flags: adds the script's own flags to the parser.
+      build_spec: ``(args, size preset) -> SweepSpec``; flags the user left
+        unset are ``None`` (see :func:`pick`).
+      smooth: moving-average window (episodes) of the figures.
     """
-    changes = {
-        field: value
-        for field, value in (
-            ("gradient_from", args.gradient_from),
-            ("contraction", args.contraction),
-            ("replay_unroll", args.replay_unroll),
+
+    name: str
+    description: str
+    sizes: Mapping[str, Mapping[str, Any]]
+    add_flags: Callable[[argparse.ArgumentParser], None]
+    build_spec: Callable[[argparse.Namespace, Mapping[str, Any]], Any]
+    smooth: int = 10
+
+    def parser(self) -> SweepParser:
+        """The flags every sweep script takes, then the script's own."""
+        p = SweepParser(description=self.description)
+        p.add_argument("--size", choices=sorted(self.sizes), default="small")
+        p.add_argument("--seeds", type=positive_int, help="runs per setting")
+        p.add_argument(
+            "--constants",
+            nargs="*",
+            type=step_size,
+            help="constant step-sizes compared with the fixed point, e.g. 1e-2 1e-3",
         )
-        if value is not None
-    }
-    return dataclasses.replace(config, **changes) if changes else config
+        p.add_argument("--no-fixed-point", action="store_true")
+        p.add_argument(
+            "--comp-steps",
+            type=nonnegative_int,
+            help="replay steps per env step at most (0: no replay, nothing learnt)",
+        )
+        p.add_argument(
+            "--chunk-steps", type=positive_int, help="env steps per checkpoint"
+        )
+        p.add_argument("--out", default=None, help="results folder")
+        p.add_argument("--ckpt-dir", default=None, help="checkpoint folder")
+        p.add_argument(
+            "--no-resume",
+            action="store_true",
+            help="refuse to start if checkpoints exist",
+        )
+        p.add_argument("--seed", type=int, default=0, help="base PRNG seed")
+        bar = p.add_mutually_exclusive_group()
+        bar.add_argument(
+            "--no-progress", action="store_true", help="no bar and no progress lines"
+        )
+        bar.add_argument(
+            "--progress",
+            action="store_true",
+            help="draw the bar even when stderr is no terminal (by default a "
+            "log that is no terminal gets one line per chunk)",
+        )
+        self.add_flags(p)
+        return p
+
+    def parse(self, argv: list[str] | None = None):
+        """Parses and checks the flags; builds the spec.
+
+        Returns:
+          ``(args, spec, out)``: the flags, the :class:`SweepSpec` and the
+          results folder.
+
+        Raises:
+          SystemExit: status 2 after a one-line error naming the flag.
+        """
+        p = self.parser()
+        args = p.parse_args(argv)
+        return args, self._spec(p, args), self._out(p, args)
+
+    def _out(self, p: SweepParser, args: argparse.Namespace) -> pathlib.Path:
+        out = pathlib.Path(args.out or f"runs/{self.name}-{args.size}")
+        for flag, path in (("--out", out), ("--ckpt-dir", args.ckpt_dir)):
+            if path is not None and pathlib.Path(path).is_file():
+                p.error(f"argument {flag}: {path} is a file, not a folder")
+        return out
+
+    def _spec(self, p: SweepParser, args: argparse.Namespace):
+        if args.no_fixed_point and args.constants == []:
+            p.error("--no-fixed-point with an empty --constants leaves nothing to run")
+        try:
+            return self.build_spec(args, self.sizes[args.size])
+        except ValueError as e:  # a combination of flags the spec refuses
+            p.error(str(e))
+
+    def main(self, argv: list[str] | None = None, *, file: IO[str] | None = None):
+        """Runs (or resumes) the sweep the flags describe and reports on it.
+
+        Args:
+          argv: the flags (default ``sys.argv[1:]``).
+          file: where the report goes (default stdout).
+
+        Returns:
+          The :class:`~acerjax.experiment.sweep.SweepResult`.
+        """
+        # Joins a multi-process run when launched as one (docs/scaling.md),
+        # before any JAX computation; a no-op otherwise.
+        from acerjax.experiment.sharding import is_primary, maybe_initialize_distributed
+        from acerjax.experiment.sweep import run_sweep  # keeps --help fast
+
+        start = time.perf_counter()
+        p = self.parser()
+        args = p.parse_args(argv)
+        out = self._out(p, args)
+        maybe_initialize_distributed()  # before build_spec: envs may use JAX
+        spec = self._spec(p, args)
+        result = run_sweep(
+            spec,
+            out,
+            ckpt_dir=args.ckpt_dir,
+            resume=not args.no_resume,
+            progress=False if args.no_progress else (True if args.progress else None),
+            smooth=self.smooth,
+        )
+        if is_primary():
+            report = sweep_report(result, wall_seconds=time.perf_counter() - start)
+            print(report, file=file or sys.stdout, flush=True)
+        return result
 
 
-def run_sweep_from_args(
-    spec, args: argparse.Namespace, *, default_out: str, smooth: int = 10
-):
-    """Runs ``spec`` with the output/resume/progress flags and prints a line."""
-    from acerjax.experiment.sweep import run_sweep  # keeps this module light
+def sweep_report(result, *, wall_seconds: float, stages: int = 4) -> str:
+    """What a finished sweep tells its user: files, verdicts, wall time.
 
-    result = run_sweep(
-        spec,
-        pathlib.Path(args.out or default_out),
-        ckpt_dir=args.ckpt_dir,
-        resume=not args.no_resume,
-        progress=False if args.no_progress else (True if args.progress else None),
-        smooth=smooth,
+    Args:
+      result: a :class:`~acerjax.experiment.sweep.SweepResult` (of process 0).
+      wall_seconds: the command's wall time.
+      stages: equal stages of episodes the verdicts are given for.
+
+    Returns:
+      A few lines of text; the verdict table is markdown (see
+      :func:`acerjax.analysis.claims.verdict_table`).
+    """
+    from acerjax.analysis.claims import (
+        diverged_settings,
+        equal_stages,
+        stage_stats,
+        verdict_table,
     )
-    print(
-        f"wrote {result.csv_path} and {len(result.figures)} figures "
-        f"({result.wall_seconds:.0f} s, {result.chunks_run} chunks)"
+    from acerjax.analysis.curves import read_curves_csv
+
+    lines = [
+        f"curves:  {result.csv_path}",
+        f"summary: {result.summary_path}",
+        f"figures: {result.figures[0].parent if result.figures else '(none)'}"
+        + (f" ({len(result.figures)} PNG files)" if result.figures else ""),
+    ]
+    rows = read_curves_csv(result.csv_path)
+    if rows and "fixed_point" in result.names and len(set(result.names)) > 1:
+        episodes = 1 + max(int(r["episode"]) for r in rows)
+        stats = stage_stats(rows, equal_stages(episodes, stages))
+        diverged = diverged_settings(result.summary_path)
+        lines += ["", "fixed point vs each constant (return; z > 2: better):"]
+        lines += [verdict_table(stats, diverged=diverged)]
+    resumed = (
+        f", resumed after chunk {result.resumed_from}"
+        if result.resumed_from is not None
+        else ""
     )
-    return result
+    lines += [
+        "",
+        f"wall time {_duration(wall_seconds)} ({result.chunks_run} chunks run"
+        f"{resumed}; sweep {_duration(result.wall_seconds)})",
+    ]
+    return "\n".join(lines)
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    return f"{seconds / 60:.1f} min"

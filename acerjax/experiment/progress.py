@@ -1,13 +1,18 @@
-"""A host-side tqdm progress bar over chunks: env steps/s and live statistics.
+"""Progress of a chunked run: a tqdm bar on a terminal, a line per chunk in a log.
 
 The bar counts environment steps (so tqdm's rate reads "step/s"), advances once
 per finished chunk, and shows what ``stats_fn`` extracts from the chunk's
-metrics (e.g. the mean return) as its postfix. It lives outside ``jit``; the
-runner calls it between chunks, when the carry is on the host anyway.
+metrics (e.g. the mean return) as its postfix. Where stderr is no terminal (a
+log file, a remote job), each chunk instead writes one line: chunk, the same
+statistics, elapsed time and an estimate of the time left. It lives outside
+``jit``; the runner calls it between chunks, when the carry is on the host
+anyway.
 """
 
 from __future__ import annotations
 
+import sys
+import time
 from collections.abc import Callable, Mapping
 from typing import IO, Any
 
@@ -16,7 +21,7 @@ import tqdm
 
 
 class ChunkProgress:
-    """A progress bar that :func:`~acerjax.experiment.runner.run_chunks` drives.
+    """Progress that :func:`~acerjax.experiment.runner.run_chunks` drives.
 
     Example:
       >>> import io
@@ -39,20 +44,26 @@ class ChunkProgress:
         *,
         env_steps_per_chunk: int,
         stats_fn: Callable[[Any], Mapping[str, Any]] | None = None,
+        fraction_fn: Callable[[Any], float] | None = None,
         enabled: bool | None = None,
         desc: str = "train",
         file: IO[str] | None = None,
     ):
-        """Configures the bar; it is drawn by :meth:`start`.
+        """Configures the progress; it starts with :meth:`start`.
 
         Args:
           env_steps_per_chunk: environment steps one chunk performs, summed
             over all vmapped learners (the rate is total steps per second).
           stats_fn: maps a chunk's metrics to ``{name: scalar}`` for the
             postfix, e.g. ``{"return": metrics["train/return"].mean()}``.
-          enabled: ``True`` always draws, ``False`` never, ``None`` draws only
-            when ``file`` is a terminal (tqdm's rule).
-          desc: the bar's label.
+          fraction_fn: maps a chunk's metrics to the fraction of the run done
+            (in [0, 1]), for the estimate of the time left of a run that may
+            stop early (e.g. once every learner finished its episodes);
+            ``None``: chunks done / total chunks.
+          enabled: ``True`` always draws the bar, ``False`` shows nothing,
+            ``None`` draws the bar when ``file`` is a terminal and writes a
+            line per chunk when it is not.
+          desc: the bar's (and the lines') label.
           file: where to draw; ``None`` is stderr.
 
         Raises:
@@ -64,55 +75,106 @@ class ChunkProgress:
             )
         self.env_steps_per_chunk = env_steps_per_chunk
         self.stats_fn = stats_fn
+        self.fraction_fn = fraction_fn
         self.enabled = enabled
         self.desc = desc
         self.file = file
         self._bar: tqdm.tqdm | None = None
+        self._lines = False
+        self._chunk = self._total = 0
+        # (time, fraction done) at start and at the first update: the estimate
+        # uses the rate after the first chunk, which also paid the compilation.
+        self._marks: list[tuple[float, float]] = []
 
     def start(self, *, first_chunk: int, total_chunks: int) -> None:
-        """Draws the bar, already advanced past the chunks a resumed run skips.
+        """Starts the progress, already past the chunks a resumed run skips.
 
         Args:
           first_chunk: the first chunk this process will run.
           total_chunks: the run's total number of chunks.
         """
         self.close()
+        file = sys.stderr if self.file is None else self.file
+        tty = bool(getattr(file, "isatty", lambda: False)())
+        self._lines = self.enabled is None and not tty
+        self._chunk, self._total = first_chunk, total_chunks
+        self._marks = [(time.monotonic(), first_chunk / total_chunks)]
         self._bar = tqdm.tqdm(
             total=total_chunks * self.env_steps_per_chunk,
             initial=first_chunk * self.env_steps_per_chunk,
             unit="step",
             unit_scale=True,
             desc=self.desc,
-            file=self.file,
-            # tqdm: disable=None means "disable unless the file is a TTY".
-            disable=None if self.enabled is None else not self.enabled,
+            file=file,
+            disable=not (self.enabled or (self.enabled is None and tty)),
             mininterval=0.0,  # chunks are minutes apart: draw every update
             dynamic_ncols=True,
         )
 
     @property
     def active(self) -> bool:
-        """Whether the bar is started and drawing."""
-        return self._bar is not None and not self._bar.disable
+        """Whether the progress is started and shows something."""
+        return self._bar is not None and (self._lines or not self._bar.disable)
 
     def update(self, metrics: Any) -> None:
-        """Advances the bar by one chunk and refreshes the postfix.
+        """Advances by one chunk and shows the chunk's statistics.
 
         Args:
-          metrics: the finished chunk's metrics, passed to ``stats_fn``.
+          metrics: the finished chunk's metrics, passed to ``stats_fn`` (and
+            ``fraction_fn``).
         """
         if self._bar is None:
             raise RuntimeError("ChunkProgress.update called before start")
+        self._chunk += 1
+        stats = {}
         if self.active and self.stats_fn is not None:
-            # Only when drawing: stats_fn may pull device arrays to the host.
+            # Only when shown: stats_fn may pull device arrays to the host.
             stats = {k: float(np.asarray(v)) for k, v in self.stats_fn(metrics).items()}
+        if self._lines:
+            self._write_line(metrics, stats)
+        elif stats:
             self._bar.set_postfix(
                 {k: f"{v:.4g}" for k, v in stats.items()}, refresh=False
             )
         self._bar.update(self.env_steps_per_chunk)
+
+    def _write_line(self, metrics: Any, stats: Mapping[str, float]) -> None:
+        now = time.monotonic()
+        if self.fraction_fn is None:
+            done = self._chunk / self._total
+        else:
+            done = float(self.fraction_fn(metrics))
+        done = min(max(done, 0.0), 1.0)
+        if len(self._marks) == 1:
+            self._marks.append((now, done))
+        (t0, f0), (t1, f1) = self._marks
+        elapsed = now - t0
+        if done >= 1.0:
+            eta = "done"
+        elif done > f1 and now > t1:
+            eta = _clock((now - t1) / (done - f1) * (1.0 - done))
+        elif done > f0:
+            eta = _clock(elapsed / (done - f0) * (1.0 - done))
+        else:
+            eta = "?"
+        shown = "".join(f", {k} {v:.4g}" for k, v in stats.items())
+        file = sys.stderr if self.file is None else self.file
+        print(
+            f"{self.desc}: chunk {self._chunk}/{self._total}{shown}, "
+            f"elapsed {_clock(elapsed)}, ETA {eta}",
+            file=file,
+            flush=True,
+        )
 
     def close(self) -> None:
         """Closes the bar (a no-op when it is not open)."""
         if self._bar is not None:
             self._bar.close()
             self._bar = None
+
+
+def _clock(seconds: float) -> str:
+    """``h:mm:ss`` (or ``m:ss``) of a duration."""
+    s = int(round(seconds))
+    h, m = divmod(s // 60, 60)
+    return f"{h}:{m:02d}:{s % 60:02d}" if h else f"{m}:{s % 60:02d}"

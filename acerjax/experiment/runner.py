@@ -4,8 +4,10 @@
     for c in range(first, total_chunks):
         carry, metrics = chunk_fn(carry)       # jitted, e.g. jit(vmap(chunk))
         save {carry, metrics} as checkpoint c  # atomic; the commit point
-        on_chunk(c, carry, metrics)            # host-side logging
-        progress.update(metrics)
+        seen = observe(metrics)                # once: e.g. host copies
+        on_chunk(c, carry, seen)               # host-side logging
+        progress.update(seen)
+        if stop_when(seen): break
 
 Rerunning the same command resumes: the newest committed checkpoint ``c`` is
 restored (verified bit for bit), the logs are rewound to the chunks before
@@ -45,6 +47,7 @@ class RunResult(Generic[Carry]):
     Attributes:
       carry: the carry after the last chunk.
       metrics: the last chunk's metrics.
+      seen: ``observe(metrics)`` (the metrics without ``observe``).
       resumed_from: the chunk whose checkpoint this process started from, or
         ``None`` for a fresh start.
       chunks_run: how many chunks this process computed.
@@ -52,6 +55,7 @@ class RunResult(Generic[Carry]):
 
     carry: Carry
     metrics: Metrics
+    seen: Any
     resumed_from: int | None
     chunks_run: int
 
@@ -64,10 +68,11 @@ def run_chunks(
     ckpt_dir: str | os.PathLike,
     config: Any,
     keep: int = 2,
-    on_chunk: Callable[[int, Carry, Metrics], None] | None = None,
+    observe: Callable[[Metrics], Any] | None = None,
+    on_chunk: Callable[[int, Carry, Any], None] | None = None,
     on_rewind: Callable[[int], None] | None = None,
     progress: ChunkProgress | None = None,
-    stop_when: Callable[[Metrics], bool] | None = None,
+    stop_when: Callable[[Any], bool] | None = None,
     place: Callable[[Carry], Carry] | None = None,
     sharding: jax.sharding.Sharding | None = None,
 ) -> RunResult[Carry]:
@@ -85,13 +90,17 @@ def run_chunks(
       config: the run's configuration; a checkpoint written under another
         configuration is refused (:class:`CheckpointError` naming the fields).
       keep: how many of the newest checkpoints are kept.
-      on_chunk: ``on_chunk(c, carry, metrics)`` after chunk ``c`` is committed,
+      observe: ``observe(metrics)``, once per committed chunk (and on
+        resume): what ``on_chunk``, ``progress`` and ``stop_when`` are given
+        instead of the metrics, e.g. the few host copies they all need;
+        ``None`` gives them the metrics.
+      on_chunk: ``on_chunk(c, carry, seen)`` after chunk ``c`` is committed,
         e.g. appending CSV rows.
       on_rewind: ``on_rewind(n)`` once before anything is logged: forget what
         was logged for chunks >= ``n`` (0 on a fresh start), e.g.
         :meth:`CsvLogger.rewind`.
       progress: a progress bar to drive, or ``None``.
-      stop_when: ``stop_when(metrics)`` after each committed chunk (and on
+      stop_when: ``stop_when(seen)`` after each committed chunk (and on
         resume); ``True`` ends the run early, e.g. once every learner has
         finished its episodes. It must depend on the metrics alone, so a
         resumed run stops where an uninterrupted one would.
@@ -104,8 +113,9 @@ def run_chunks(
         then reads only the shards it holds; without it each reads it all.
 
     Returns:
-      A :class:`RunResult`: the final carry and metrics, where this process
-      resumed from and how many chunks it ran.
+      A :class:`RunResult`: the final carry, metrics and what ``observe``
+      made of them, where this process resumed from and how many chunks it
+      ran.
 
     Raises:
       ValueError: ``total_chunks`` or ``keep`` is not a positive int, or the
@@ -128,6 +138,8 @@ def run_chunks(
     for name, value in (("total_chunks", total_chunks), ("keep", keep)):
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
             raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+    if observe is None:
+        observe = _same
     store = CheckpointStore(ckpt_dir, keep=keep)
     for partial in store.discard_partial():  # saves a kill cut short
         _log.warning("removed the partial checkpoint %s", partial)
@@ -161,10 +173,11 @@ def run_chunks(
             carry = place(carry)
         if on_rewind is not None:
             on_rewind(last)
+        seen = observe(metrics)
         if on_chunk is not None:
-            on_chunk(last, carry, metrics)
-        if stop_when is not None and stop_when(metrics):
-            return RunResult(carry, metrics, last, 0)
+            on_chunk(last, carry, seen)
+        if stop_when is not None and stop_when(seen):
+            return RunResult(carry, metrics, seen, last, 0)
 
     chunks_run = 0
     if progress is not None:
@@ -175,16 +188,21 @@ def run_chunks(
             carry = _strong(carry)
             store.save(chunk, {"carry": carry, "metrics": metrics}, config=config)
             chunks_run += 1
+            seen = observe(metrics)
             if on_chunk is not None:
-                on_chunk(chunk, carry, metrics)
+                on_chunk(chunk, carry, seen)
             if progress is not None:
-                progress.update(metrics)
-            if stop_when is not None and stop_when(metrics):
+                progress.update(seen)
+            if stop_when is not None and stop_when(seen):
                 break
     finally:
         if progress is not None:
             progress.close()
-    return RunResult(carry, metrics, last, chunks_run)
+    return RunResult(carry, metrics, seen, last, chunks_run)
+
+
+def _same(metrics: Metrics) -> Metrics:
+    return metrics
 
 
 def _strong(tree: Carry) -> Carry:

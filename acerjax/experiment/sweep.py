@@ -35,6 +35,7 @@ import math
 import pathlib
 import time
 from collections.abc import Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -45,7 +46,7 @@ from acerjax.analysis import CURVE_COLUMNS, learning_curves, plot_sweep
 from acerjax.analysis.curves import read_curves_csv
 from acerjax.experiment.csvlog import CsvLogger, merge_logs
 from acerjax.experiment.progress import ChunkProgress
-from acerjax.experiment.runner import run_chunks
+from acerjax.experiment.runner import RunResult, run_chunks
 from acerjax.experiment.sharding import (
     gather,
     is_primary,
@@ -145,6 +146,7 @@ class SweepResult:
     """
 
     csv_path: pathlib.Path
+    summary_path: pathlib.Path
     figures: list[pathlib.Path]
     names: list[str]
     metrics: dict
@@ -264,6 +266,294 @@ def merge_process_curves(
     )
 
 
+@dataclasses.dataclass(frozen=True)
+class SweepBatch:
+    """The learners of a sweep, laid out over the devices (:func:`build_batch`).
+
+    Attributes:
+      learner: the learner of ``spec.config``.
+      hparams: ``[P]`` per-learner hyperparameters, sharded (``P`` = ``num``
+        padded to a multiple of the device count).
+      keys: ``[P]`` typed PRNG keys, sharded.
+      names: ``[num]`` setting name of each real learner.
+      seed_of: ``[num]`` the seed index of each real learner.
+      mesh: the learner mesh; ``sharding`` its learner-axis sharding.
+    """
+
+    learner: Any
+    hparams: Any
+    keys: jax.Array
+    names: list[str]
+    seed_of: list[int]
+    mesh: jax.sharding.Mesh
+    sharding: jax.sharding.NamedSharding
+
+    @property
+    def num(self) -> int:
+        """Real learners (the padding excluded)."""
+        return len(self.names)
+
+    @property
+    def num_padded(self) -> int:
+        """Learners in the carry (the padding included)."""
+        return int(self.keys.shape[0])
+
+
+def build_batch(spec: SweepSpec, devices: Sequence[jax.Device] | None) -> SweepBatch:
+    """Step 1: the grid of settings × seeds, padded and sharded over ``devices``.
+
+    Seed ``k`` of every setting starts from the same key (common random
+    numbers). With several processes each builds the same keys and hparams and
+    keeps the rows of its own devices: global arrays.
+    """
+    learner = make_learner(spec.config)
+    hparams, names = hparam_grid(
+        spec.config.hparams,
+        list(spec.constants),
+        include_fixed_point=spec.include_fixed_point,
+        num_seeds=spec.seeds,
+    )
+    learner.validate(hparams)
+    seed_of = [i % spec.seeds for i in range(len(names))]
+    seed_keys = jax.random.split(jax.random.key(spec.seed), spec.seeds)
+    keys = seed_keys[jnp.asarray(seed_of)]
+    mesh = learner_mesh(devices)
+    (keys, hparams), _ = pad_learners((keys, hparams), mesh.size)
+    keys, hparams = shard_learners((keys, hparams), mesh)
+    return SweepBatch(
+        learner, hparams, keys, names, seed_of, mesh, learner_sharding(mesh)
+    )
+
+
+def compile_programs(spec: SweepSpec, batch: SweepBatch):
+    """Step 2: the jitted programs ``(init_fn, chunk_fn, observe)``.
+
+    ``chunk_fn`` advances every learner by ``spec.chunk_steps`` steps and
+    adds ``episode/count_at_start`` to its metrics (where the chunk's new
+    episodes begin); ``observe`` turns a chunk's metrics into the
+    :class:`ChunkView` the log, the progress and the stop test read. Fixed
+    in/out shardings keep the donated carry split over the devices chunk
+    after chunk (and place a restored carry before the first call).
+    """
+    sharding = batch.sharding
+    init = jax.jit(batch.learner.jit_batched_init(), out_shardings=sharding)
+    run = jax.jit(
+        batch.learner.jit_batched_run(spec.chunk_steps),
+        in_shardings=sharding,
+        out_shardings=sharding,
+        donate_argnums=(0,),
+    )
+    learner_stats = jax.jit(_learner_stats, out_shardings=sharding)
+
+    def init_fn():
+        return init(batch.keys, batch.hparams)
+
+    def chunk_fn(state):
+        # Read before the call: ``run`` donates (and so deletes) its input.
+        start = jnp.copy(state.table.count)
+        state, metrics = run(state, batch.hparams)
+        return state, dict(metrics, **{"episode/count_at_start": start})
+
+    def observe(metrics) -> ChunkView:
+        # This process's own rows of the metrics (one host copy, for the CSV)
+        # and a few numbers of every learner (an all-gather of [P] vectors,
+        # for the progress, the stop test and the summary); the padded
+        # copies dropped from both.
+        rows, local = local_rows(metrics)
+        real = rows < batch.num
+        return ChunkView(
+            learners=rows[real].tolist(),
+            local=jax.tree.map(lambda x: x[real], local),
+            stats=unpad(gather(learner_stats(_stats_inputs(metrics))), batch.num),
+        )
+
+    return init_fn, chunk_fn, observe
+
+
+@dataclasses.dataclass(frozen=True)
+class ChunkView:
+    """What the host sees of one chunk's metrics.
+
+    Attributes:
+      learners: the batch indices of this process's real learners.
+      local: their metrics (NumPy, one row per entry of ``learners``).
+      stats: ``count``, ``fault``, ``env_steps``, ``last_return`` of every
+        real learner (``[num]`` each, from every process).
+    """
+
+    learners: list[int]
+    local: dict
+    stats: dict
+
+
+def checkpoint_config(spec: SweepSpec, batch: SweepBatch) -> dict:
+    """What a checkpoint must have been written under to be resumed."""
+    config = spec.fingerprint()
+    if batch.num_padded != batch.num:
+        # The carry's shape holds the padding: a checkpoint resumes only on a
+        # device count that pads to the same size (no padding is always alike).
+        config["padded_learners"] = batch.num_padded
+    if jax.process_count() > 1:
+        # Each process's log holds its own learners' rows: resuming with
+        # another process count would leave the logs incomplete.
+        config["processes"] = jax.process_count()
+    return config
+
+
+def open_log(spec: SweepSpec, out: pathlib.Path) -> CsvLogger:
+    """The episode log: ``{name}_curves.csv``, or this process's own log."""
+    if jax.process_count() == 1:
+        return CsvLogger(out / f"{spec.name}_curves.csv", CURVE_COLUMNS)
+    return CsvLogger(
+        out / f"{spec.name}_curves.p{jax.process_index()}.csv",
+        (LEARNER, *CURVE_COLUMNS),
+    )
+
+
+def log_chunk(
+    log: CsvLogger, spec: SweepSpec, batch: SweepBatch, chunk: int, view: ChunkView
+) -> None:
+    """Step 3 (after each chunk): appends the episodes the chunk finished."""
+    rows = _episode_rows(
+        batch.names,
+        batch.seed_of,
+        view.learners,
+        view.local,
+        spec.episodes,
+        with_learner=jax.process_count() > 1,
+    )
+    log.append(chunk, rows)
+
+
+def make_progress(
+    spec: SweepSpec, batch: SweepBatch, enabled: bool | None
+) -> ChunkProgress:
+    """The bar (a terminal) or the per-chunk lines (a log); process 0 only."""
+
+    def stats(view: ChunkView) -> dict:
+        count, last = view.stats["count"], view.stats["last_return"]
+        ran = count > 0
+        return {
+            "episodes": int(count.min()),
+            "return": float(np.mean(last[ran])) if ran.any() else 0.0,
+        }
+
+    def fraction(view: ChunkView) -> float:
+        steps = float(np.max(view.stats["env_steps"])) / spec.env_steps
+        if spec.episodes is None:
+            return steps
+        return max(steps, float(_episodes_done(view).min()) / spec.episodes)
+
+    return ChunkProgress(
+        env_steps_per_chunk=spec.chunk_steps * batch.num,
+        stats_fn=stats,
+        fraction_fn=fraction,
+        enabled=enabled if is_primary() else False,
+        desc=spec.name,
+    )
+
+
+def _episodes_done(view: ChunkView) -> np.ndarray:
+    """Per learner its episodes, a frozen (faulted) learner counting as done."""
+    count = view.stats["count"].astype(np.float64)
+    return np.where(view.stats["fault"], np.inf, count)
+
+
+def should_stop(spec: SweepSpec, view: ChunkView) -> bool:
+    """Every learner finished ``spec.episodes`` episodes or was frozen."""
+    if spec.episodes is None:
+        return False
+    return bool(np.all(_episodes_done(view) >= spec.episodes))
+
+
+def figure_title(spec: SweepSpec, batch: SweepBatch, smooth: int) -> str:
+    """What run a figure shows, and its smoothing (two lines)."""
+    device = batch.mesh.devices.flat[0]
+    kind = getattr(device, "device_kind", device.platform)
+    devices = f"{batch.mesh.size} × {kind}" if batch.mesh.size > 1 else kind
+    budget = (
+        f"{spec.episodes} episodes"
+        if spec.episodes is not None
+        else f"{spec.env_steps:,} env steps"
+    )
+    settings = len(set(batch.names))
+    smoothing = (
+        f"trailing mean over {smooth} episodes" if smooth > 1 else "no smoothing"
+    )
+    return (
+        f"{spec.name}: {settings} settings × {spec.seeds} seeds, {budget}, "
+        f"comp_steps {spec.config.comp_steps}, {devices}\n"
+        f"mean over seeds of each run's {smoothing}"
+    )
+
+
+def finish(
+    spec: SweepSpec,
+    batch: SweepBatch,
+    out: pathlib.Path,
+    result: RunResult,
+    *,
+    wall: float,
+    chunk_seconds: Sequence[float],
+    smooth: int,
+) -> SweepResult:
+    """Step 4: merges the logs, writes the figures and the summary (process 0)."""
+    processes = jax.process_count()
+    view: ChunkView = result.seen
+    csv_path = out / f"{spec.name}_curves.csv"
+    summary_path = out / f"{spec.name}_summary.json"
+    figures = []
+    sync_processes("acerjax_sweep_logged")  # every per-process log is complete
+    if is_primary():
+        if processes > 1:
+            merge_process_curves(out, spec.name, processes)
+        curves = learning_curves(read_curves_csv(csv_path), smooth=smooth)
+        s, names = view.stats, batch.names
+        figures = plot_sweep(
+            curves,
+            out / "figures",
+            prefix=spec.name,
+            with_success=spec.episodes is not None,
+            diverged=all_faulted(names, s["fault"]),
+            title=figure_title(spec, batch, smooth),
+        )
+        summary = {
+            "settings": sorted(set(names), key=names.index),
+            "learners": batch.num,
+            "env_steps_per_learner": int(np.max(s["env_steps"])),
+            # Over the learners that ran on (a frozen learner stops counting).
+            "episodes_min": int(s["count"][~s["fault"]].min())
+            if not np.all(s["fault"])
+            else 0,
+            "faulted_learners": [
+                n for n, f in zip(names, s["fault"], strict=True) if f
+            ],
+            "wall_seconds_this_process": wall,
+            # Host time between chunk commits (the first includes compilation;
+            # on a resume the first interval is the restore).
+            "chunk_seconds": [round(float(t), 3) for t in chunk_seconds],
+            "chunks_run_this_process": result.chunks_run,
+            "resumed_from_chunk": result.resumed_from,
+            "device": str(batch.mesh.devices.flat[0]),
+            "device_count": batch.mesh.size,
+            "process_count": processes,
+            "padded_learners": batch.num_padded - batch.num,
+        }
+        summary_path.write_text(json.dumps(summary, indent=1))
+    sync_processes("acerjax_sweep_merged")  # the merged CSV exists everywhere
+    return SweepResult(
+        csv_path=csv_path,
+        summary_path=summary_path,
+        figures=figures,
+        names=batch.names,
+        metrics=view.local,
+        wall_seconds=wall,
+        chunks_run=result.chunks_run,
+        resumed_from=result.resumed_from,
+        learners=view.learners,
+    )
+
+
 def run_sweep(
     spec: SweepSpec,
     out_dir: str | pathlib.Path,
@@ -288,8 +578,9 @@ def run_sweep(
         when there are several).
       ckpt_dir: checkpoint folder (default ``out_dir/checkpoints/{name}``).
       resume: ``False`` refuses to start when checkpoints exist.
-      progress: progress bar (``None``: only on a terminal; never on
-        processes other than 0).
+      progress: ``True`` draws the bar, ``False`` shows nothing, ``None``
+        draws the bar on a terminal and writes a line per chunk otherwise
+        (never on processes other than 0).
       smooth: moving-average window (episodes) of the figures.
       devices: the devices the learners are sharded over (default
         ``jax.devices()``, all of them, of every process; one device makes
@@ -299,192 +590,40 @@ def run_sweep(
       A :class:`SweepResult`.
     """
     maybe_initialize_distributed()
-    processes = jax.process_count()
     out = pathlib.Path(out_dir)
     ckpt = pathlib.Path(ckpt_dir) if ckpt_dir else out / "checkpoints" / spec.name
     if not resume and ckpt.exists() and any(ckpt.iterdir()):
         raise FileExistsError(f"{ckpt} holds checkpoints; pass resume=True")
-    learner = make_learner(spec.config)
-    hparams, names = hparam_grid(
-        spec.config.hparams,
-        list(spec.constants),
-        include_fixed_point=spec.include_fixed_point,
-        num_seeds=spec.seeds,
-    )
-    learner.validate(hparams)
-    num = len(names)
-    seed_of = [i % spec.seeds for i in range(num)]
-    seed_keys = jax.random.split(jax.random.key(spec.seed), spec.seeds)
-    keys = seed_keys[jnp.asarray(seed_of)]
-    mesh = learner_mesh(devices)
-    sharding = learner_sharding(mesh)
-    (keys, hparams), _ = pad_learners((keys, hparams), mesh.size)
-    num_padded = len(keys)
-    # With several processes each builds the same keys and hparams and keeps
-    # the rows of its own devices: global arrays.
-    keys, hparams = shard_learners((keys, hparams), mesh)
-    # Fixed in/out shardings keep the donated carry split over the devices
-    # chunk after chunk (and place a restored carry before the first call).
-    init = jax.jit(learner.jit_batched_init(), out_shardings=sharding)
-    run = jax.jit(
-        learner.jit_batched_run(spec.chunk_steps),
-        in_shardings=sharding,
-        out_shardings=sharding,
-        donate_argnums=(0,),
-    )
-    learner_stats = jax.jit(_learner_stats, out_shardings=sharding)
-
-    def chunk_fn(state):
-        # Read before the call: ``run`` donates (and so deletes) its input.
-        start = jnp.copy(state.table.count)
-        state, metrics = run(state, hparams)
-        return state, dict(metrics, **{"episode/count_at_start": start})
-
-    def init_fn():
-        return init(keys, hparams)
-
-    def place(carry):
-        return shard_learners(carry, mesh)
-
-    view: dict = {}
-
-    def host(metrics):
-        # Per chunk: this process's own rows of the metrics (one host copy,
-        # for the CSV) and a few numbers of every learner (an all-gather of
-        # [B] vectors, for the bar, the stop test and the summary); the
-        # padded copies dropped from both.
-        if view.get("of") is not metrics:
-            rows, local = local_rows(metrics)
-            real = rows < num
-            view.update(
-                of=metrics,
-                learners=rows[real].tolist(),
-                local=jax.tree.map(lambda x: x[real], local),
-                stats=unpad(gather(learner_stats(_stats_inputs(metrics))), num),
-            )
-        return view
-
-    if processes == 1:
-        log = CsvLogger(out / f"{spec.name}_curves.csv", CURVE_COLUMNS)
-    else:
-        log = CsvLogger(
-            out / f"{spec.name}_curves.p{jax.process_index()}.csv",
-            (LEARNER, *CURVE_COLUMNS),
-        )
-
+    batch = build_batch(spec, devices)
+    init_fn, chunk_fn, observe = compile_programs(spec, batch)
+    log = open_log(spec, out)
     chunk_times = [time.perf_counter()]
 
-    def on_chunk(chunk, carry, metrics):
+    def on_chunk(chunk, carry, view):
         chunk_times.append(time.perf_counter())
-        v = host(metrics)
-        log.append(
-            chunk,
-            _episode_rows(
-                names,
-                seed_of,
-                v["learners"],
-                v["local"],
-                spec.episodes,
-                with_learner=processes > 1,
-            ),
-        )
+        log_chunk(log, spec, batch, chunk, view)
 
-    def stats(metrics):
-        s = host(metrics)["stats"]
-        count, last = s["count"], s["last_return"]
-        return {
-            "episodes": int(count.min()),
-            "return": float(np.mean(last[count > 0])) if (count > 0).any() else 0.0,
-        }
-
-    def done(metrics):
-        if spec.episodes is None:
-            return False
-        s = host(metrics)["stats"]
-        return bool(np.all((s["count"] >= spec.episodes) | s["fault"]))
-
-    bar = ChunkProgress(
-        env_steps_per_chunk=spec.chunk_steps * num,
-        stats_fn=stats,
-        enabled=progress if is_primary() else False,
-        desc=spec.name,
-    )
-    config = spec.fingerprint()
-    if num_padded != num:
-        # The carry's shape holds the padding: a checkpoint resumes only on a
-        # device count that pads to the same size (no padding is always alike).
-        config["padded_learners"] = num_padded
-    if processes > 1:
-        # Each process's log holds its own learners' rows: resuming with
-        # another process count would leave the logs incomplete.
-        config["processes"] = processes
     start = time.perf_counter()
     result = run_chunks(
         chunk_fn,
         init_fn,
         total_chunks=spec.total_chunks,
         ckpt_dir=ckpt,
-        config=config,
+        config=checkpoint_config(spec, batch),
+        observe=observe,
         on_chunk=on_chunk,
         on_rewind=log.rewind,
-        progress=bar,
-        stop_when=done,
-        place=place,
-        sharding=sharding,
+        progress=make_progress(spec, batch, progress),
+        stop_when=lambda view: should_stop(spec, view),
+        place=lambda carry: shard_learners(carry, batch.mesh),
+        sharding=batch.sharding,
     )
-    wall = time.perf_counter() - start
-    v = host(result.metrics)
-    csv_path = out / f"{spec.name}_curves.csv"
-    figures = []
-    sync_processes("acerjax_sweep_logged")  # every per-process log is complete
-    if is_primary():
-        if processes > 1:
-            merge_process_curves(out, spec.name, processes)
-        curves = learning_curves(read_curves_csv(csv_path), smooth=smooth)
-        s = v["stats"]
-        figures = plot_sweep(
-            curves,
-            out / "figures",
-            prefix=spec.name,
-            with_success=spec.episodes is not None,
-            diverged=all_faulted(names, s["fault"]),
-        )
-        summary = {
-            "settings": sorted(set(names), key=names.index),
-            "learners": num,
-            "env_steps_per_learner": int(np.max(s["env_steps"])),
-            # Over the learners that ran on (a frozen learner stops counting).
-            "episodes_min": int(s["count"][~s["fault"]].min())
-            if not np.all(s["fault"])
-            else 0,
-            "faulted_learners": [
-                n for n, f in zip(names, s["fault"], strict=True) if f
-            ],
-            "wall_seconds_this_process": wall,
-            # Host time between chunk commits (the first includes compilation;
-            # on a resume the first interval is the restore).
-            "chunk_seconds": list(np.diff(chunk_times).round(3)),
-            "chunks_run_this_process": result.chunks_run,
-            "resumed_from_chunk": result.resumed_from,
-            "device": str(mesh.devices.flat[0]),
-            "device_count": mesh.size,
-            "process_count": processes,
-            "padded_learners": num_padded - num,
-        }
-        (out / f"{spec.name}_summary.json").write_text(json.dumps(summary, indent=1))
-    sync_processes("acerjax_sweep_merged")  # the merged CSV exists everywhere
-    return SweepResult(
-        csv_path=csv_path,
-        figures=figures,
-        names=names,
-        metrics=v["local"],
-        wall_seconds=wall,
-        chunks_run=result.chunks_run,
-        resumed_from=result.resumed_from,
-        learners=v["learners"],
+    return finish(
+        spec,
+        batch,
+        out,
+        result,
+        wall=time.perf_counter() - start,
+        chunk_seconds=np.diff(chunk_times).tolist(),
+        smooth=smooth,
     )
-
-
-def parse_constants(values: Sequence[str]) -> tuple[float, ...]:
-    """``["1e-2", "1e-3"]`` → ``(0.01, 0.001)`` (command-line helper)."""
-    return tuple(float(v) for v in values)
