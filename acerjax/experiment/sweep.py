@@ -478,12 +478,15 @@ def figure_title(spec: SweepSpec, batch: SweepBatch, smooth: int) -> str:
     )
     settings = len(set(batch.names))
     smoothing = (
-        f"trailing mean over {smooth} episodes" if smooth > 1 else "no smoothing"
+        f"each run smoothed by a trailing mean over {smooth} episodes, "
+        "then averaged over seeds"
+        if smooth > 1
+        else "averaged over seeds, no smoothing"
     )
     return (
         f"{spec.name}: {settings} settings × {spec.seeds} seeds, {budget}, "
         f"comp_steps {spec.config.comp_steps}, {devices}\n"
-        f"mean over seeds of each run's {smoothing}"
+        f"{smoothing}"
     )
 
 

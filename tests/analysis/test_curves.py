@@ -82,14 +82,21 @@ def test_diverged_settings_get_a_legend_entry_and_no_curve(tmp_path, monkeypatch
     saved = {}
     real_save = figures._save
 
-    def capture(fig, out_dir, name):
+    def capture(fig, out_dir, name, title):
         saved[name] = fig
-        return real_save(fig, out_dir, name)
+        return real_save(fig, out_dir, name, title)
 
     monkeypatch.setattr(figures, "_save", capture)
     curves = learning_curves(_rows())
-    plot_sweep(curves, tmp_path / "fig", prefix="octopus", diverged=["const_1e-02"])
+    plot_sweep(
+        curves,
+        tmp_path / "fig",
+        prefix="octopus",
+        diverged=["const_1e-02"],
+        title="octopus: a run\nno smoothing",
+    )
     ax = saved["octopus_return"].axes[0]
+    assert ax.get_title() == "octopus: a run\nno smoothing"
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
     assert labels == ["fixed point", "β = 1e-02 (all runs diverged)"]
     drawn = [line for line in ax.get_lines() if len(line.get_xdata())]

@@ -45,17 +45,38 @@ def _explode(metrics):
     raise AssertionError("stats_fn must not run when the bar is disabled")
 
 
-@pytest.mark.parametrize("enabled", [False, None])  # None: StringIO is not a TTY
-def test_disabled_bar_writes_nothing(enabled):
+def test_disabled_progress_writes_nothing():
     out = io.StringIO()
     bar = ChunkProgress(
-        env_steps_per_chunk=10, stats_fn=_explode, enabled=enabled, file=out
+        env_steps_per_chunk=10, stats_fn=_explode, enabled=False, file=out
     )
     bar.start(first_chunk=0, total_chunks=2)
     bar.update(_metrics(0.0))
     bar.close()
     assert out.getvalue() == ""
     assert not bar.active
+
+
+def test_a_log_that_is_no_terminal_gets_a_line_per_chunk():
+    out = io.StringIO()  # not a TTY
+    progress = ChunkProgress(
+        env_steps_per_chunk=10,
+        stats_fn=_stats,
+        fraction_fn=lambda m: float(m["train/return"][0]) / 4,
+        desc="octopus",
+        file=out,
+    )
+    progress.start(first_chunk=1, total_chunks=8)
+    for ret in (1.0, 2.0, 4.0):
+        progress.update(_metrics(ret))
+    progress.close()
+    lines = out.getvalue().splitlines()
+    assert len(lines) == 3  # no bar drawn, one line per chunk
+    assert lines[0].startswith("octopus: chunk 2/8, return 1.5, elapsed 0:0")
+    assert "ETA " in lines[0] and "ETA ?" not in lines[0]
+    assert lines[1].startswith("octopus: chunk 3/8, return 2.5,")
+    # fraction_fn says the run is done (it may stop before its last chunk).
+    assert lines[2].startswith("octopus: chunk 4/8,") and lines[2].endswith("ETA done")
 
 
 def test_update_before_start_and_bad_steps_are_refused():
@@ -85,11 +106,10 @@ def test_runner_drives_the_bar(tmp_path):
 
 
 def test_sweep_flags_force_the_bar_on_or_off():
-    import pytest
+    from acerjax.experiment.cli import SweepScript
 
-    from acerjax.experiment.cli import sweep_parser
-
-    p = sweep_parser("test", {"small": {}})
+    script = SweepScript("t", "test", {"small": {}}, lambda p: None, lambda a, s: None)
+    p = script.parser()
     assert p.parse_args(["--progress"]).progress
     assert p.parse_args(["--no-progress"]).no_progress
     with pytest.raises(SystemExit):  # one or the other

@@ -91,3 +91,27 @@ def test_resume_after_losing_checkpoints_gives_identical_results(full_run, tmp_p
     for key in ("episode/return", "episode/length", "train/env_steps"):
         np.testing.assert_array_equal(again.metrics[key], result_full.metrics[key])
         np.testing.assert_array_equal(first.metrics[key], result_full.metrics[key])
+
+
+def test_the_user_is_told_where_results_went_and_what_they_say(full_run):
+    from acerjax.experiment.cli import sweep_report
+
+    out, result = full_run
+    report = sweep_report(result, wall_seconds=75.0)
+    assert f"curves:  {out / 'toy_curves.csv'}" in report
+    assert f"summary: {out / 'toy_summary.json'}" in report
+    assert f"figures: {out / 'figures'} (6 PNG files)" in report
+    table = [ln for ln in report.splitlines() if ln.startswith("| const_1e-02 |")]
+    assert len(table) == 4  # one verdict per stage of the 4 episodes
+    assert all(ln.split("|")[5].strip() in ("better", "tie", "worse") for ln in table)
+    assert report.splitlines()[-1].startswith("wall time 75 s (")
+
+
+def test_figures_say_what_run_they_show(full_run):
+    from acerjax.experiment.sweep import build_batch, figure_title
+
+    title = figure_title(_spec(), build_batch(_spec(), None), smooth=10)
+    assert title.splitlines()[0] == (
+        "toy: 2 settings × 2 seeds, 4 episodes, comp_steps 2, cpu"
+    )
+    assert "trailing mean over 10 episodes" in title.splitlines()[1]
