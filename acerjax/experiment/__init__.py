@@ -3,8 +3,11 @@
 Generic over pytrees: the learner's vmapped carry (parameters, optimizer and
 fixed-point states, replay databases, environment states, typed PRNG keys,
 counters, metrics) is saved after every jitted chunk and restored bit for bit.
-With several processes (``jax.distributed``) each saves and checks its own
-shards and logs its own learners (``docs/scaling.md``).
+Checkpoints are orbax's (``CheckpointManager``: atomic commits, keep-N,
+multi-host); this package adds the configuration fingerprint and per-row
+checksums that refuse a checkpoint which must not be resumed. With several
+processes (``jax.distributed``) each saves and checks its own shards and logs
+its own learners (``docs/scaling.md``).
 """
 
 from acerjax.experiment.checkpoint import (

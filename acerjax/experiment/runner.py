@@ -30,7 +30,6 @@ from typing import Any, Generic, TypeVar
 import jax
 import jax.numpy as jnp
 
-from acerjax.experiment import checkpoint
 from acerjax.experiment.progress import ChunkProgress
 from acerjax.experiment.store import CheckpointStore
 
@@ -140,9 +139,41 @@ def run_chunks(
             raise ValueError(f"{name} must be an int >= 1, got {value!r}")
     if observe is None:
         observe = _same
-    store = CheckpointStore(ckpt_dir, keep=keep)
-    for partial in store.discard_partial():  # saves a kill cut short
-        _log.warning("removed the partial checkpoint %s", partial)
+    store = CheckpointStore(ckpt_dir, keep=keep)  # removes unfinished saves
+    try:
+        return _run(
+            store,
+            chunk_fn,
+            init_fn,
+            total_chunks,
+            config,
+            observe,
+            on_chunk,
+            on_rewind,
+            progress,
+            stop_when,
+            place,
+            sharding,
+        )
+    finally:
+        store.close()
+
+
+def _run(
+    store: CheckpointStore,
+    chunk_fn,
+    init_fn,
+    total_chunks,
+    config,
+    observe,
+    on_chunk,
+    on_rewind,
+    progress,
+    stop_when,
+    place,
+    sharding,
+) -> RunResult:
+    """:func:`run_chunks` on an open store (the arguments are its own)."""
     last = store.latest()
 
     if last is None:
@@ -158,7 +189,7 @@ def run_chunks(
                 f"the checkpoint of chunk {last}: a longer run's directory?"
             )
         # Refuse a foreign checkpoint before tracing the learner for templates.
-        checkpoint.check_config(store.path(last), config)
+        store.check_config(last, config)
         # Structure only: tracing init_fn/chunk_fn costs no device work. The
         # weak-type flags are dropped as _strong drops them from a real carry.
         carry_like = jax.tree.map(
@@ -167,7 +198,9 @@ def run_chunks(
         _, metrics_like = jax.eval_shape(chunk_fn, carry_like)
         like = {"carry": carry_like, "metrics": metrics_like}
         saved = store.restore(last, like, config=config, sharding=sharding)
-        _log.info("resuming from the checkpoint of chunk %d in %s", last, ckpt_dir)
+        _log.info(
+            "resuming from the checkpoint of chunk %d in %s", last, store.directory
+        )
         carry, metrics, first = saved["carry"], saved["metrics"], last + 1
         if place is not None:
             carry = place(carry)

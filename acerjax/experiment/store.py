@@ -1,34 +1,32 @@
-"""A directory of numbered chunk checkpoints, of which the last few are kept.
+"""A directory of numbered chunk checkpoints: orbax's ``CheckpointManager``.
 
 Layout: ``<directory>/chunk_000007/`` is the committed checkpoint taken after
-chunk 7 (0-based). Hidden entries (``.chunk_000008.partial-...`` staging dirs of
-interrupted saves, ``.chunk_000002.trash-...`` dirs being deleted) are never
-listed as checkpoints; :meth:`CheckpointStore.discard_partial` removes them.
-One run writes to a directory at a time. With several processes every process
-makes the same calls; process 0 alone removes and prunes directories, and every
-process writes its own shards (:mod:`acerjax.experiment.checkpoint`).
+chunk 7 (0-based), in the format of :mod:`acerjax.experiment.checkpoint`.
+orbax commits each save atomically (a temporary
+``chunk_000008.orbax-checkpoint-tmp-*`` directory, renamed when complete),
+never lists an unfinished one as a step, removes those left by a killed save
+when the store is opened, keeps the newest ``keep`` checkpoints, and with
+several processes (``jax.distributed``; every process makes the same calls)
+does the barriers and lets each process write its own shards.
 """
 
 from __future__ import annotations
 
 import os
 import pathlib
-import re
-import shutil
-import uuid
 from typing import Any, TypeVar
 
+import orbax.checkpoint as ocp
+
 from acerjax.experiment import checkpoint
-from acerjax.experiment.sharding import is_primary, sync_processes
 
 PyTree = TypeVar("PyTree")
 
-_COMMITTED = re.compile(r"^chunk_(\d{6,})$")
-_TRASH_MARK = ".trash-"
+STEP_PREFIX = "chunk"
 
 
 class CheckpointStore:
-    """Saves, lists, restores and prunes per-chunk checkpoints in a directory.
+    """Saves, lists and restores per-chunk checkpoints in a directory.
 
     Example:
       >>> import tempfile, jax.numpy as jnp
@@ -39,10 +37,13 @@ class CheckpointStore:
       ([2, 3], 3)
       >>> store.restore(3, {"x": jnp.zeros(2, int)}, config="toy")["x"].tolist()
       [3, 3]
+      >>> store.close()
     """
 
     def __init__(self, directory: str | os.PathLike, *, keep: int = 2):
         """Opens (and creates) a checkpoint directory.
+
+        Leftovers of saves a kill cut short are removed here.
 
         Args:
           directory: where the checkpoints live.
@@ -51,43 +52,52 @@ class CheckpointStore:
         Raises:
           ValueError: ``keep`` < 1.
         """
-        if not isinstance(keep, int) or keep < 1:
+        if not isinstance(keep, int) or isinstance(keep, bool) or keep < 1:
             raise ValueError(f"keep must be an int >= 1, got {keep!r}")
         self.directory = pathlib.Path(directory).resolve()
         self.keep = keep
-        self.directory.mkdir(parents=True, exist_ok=True)
+        self._manager = ocp.CheckpointManager(
+            self.directory,
+            options=ocp.CheckpointManagerOptions(
+                max_to_keep=keep,
+                step_prefix=STEP_PREFIX,
+                step_format_fixed_length=6,
+                # The runner logs a chunk only after its save returns: the
+                # commit must be done by then.
+                enable_async_checkpointing=False,
+                cleanup_tmp_directories=True,
+                save_root_metadata=False,
+                create=True,
+            ),
+            item_names=(checkpoint.STATE, checkpoint.MANIFEST),
+        )
+
+    def close(self) -> None:
+        """Waits for orbax's background work and releases it."""
+        self._manager.close()
+
+    def __enter__(self) -> CheckpointStore:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     def path(self, chunk: int) -> pathlib.Path:
-        """Returns the directory of the checkpoint taken after ``chunk``.
-
-        Args:
-          chunk: 0-based chunk index.
-
-        Returns:
-          ``<directory>/chunk_<chunk:06d>``, whether or not it exists.
-        """
-        return self.directory / f"chunk_{chunk:06d}"
+        """The directory of the checkpoint taken after ``chunk`` (0-based)."""
+        return self.directory / f"{STEP_PREFIX}_{chunk:06d}"
 
     def chunks(self) -> list[int]:
-        """Lists the chunks that have a committed checkpoint, ascending.
-
-        Returns:
-          Chunk indices; partial saves (staging dirs) are never among them.
-        """
-        found = []
-        for entry in self.directory.iterdir():
-            m = _COMMITTED.match(entry.name)
-            if m and entry.is_dir():
-                found.append(int(m.group(1)))
-        return sorted(found)
+        """The chunks that have a committed checkpoint, ascending."""
+        self._manager.reload()
+        return sorted(self._manager.all_steps())
 
     def latest(self) -> int | None:
-        """Returns the newest committed chunk, or ``None`` when there is none."""
+        """The newest committed chunk, or ``None`` when there is none."""
         chunks = self.chunks()
         return chunks[-1] if chunks else None
 
     def save(self, chunk: int, state: Any, *, config: Any) -> pathlib.Path:
-        """Commits the checkpoint of ``chunk``, then drops all but the newest ``keep``.
+        """Commits the checkpoint of ``chunk``; orbax drops all but the newest ``keep``.
 
         Args:
           chunk: 0-based index of the chunk just finished.
@@ -97,12 +107,32 @@ class CheckpointStore:
 
         Returns:
           The committed checkpoint directory.
+
+        Raises:
+          CheckpointError: the checkpoint of ``chunk`` exists already.
         """
-        path = checkpoint.save_checkpoint(
-            self.path(chunk), state, config=config, metadata={"chunk": chunk}
-        )
-        self._prune()
-        return path
+        args = checkpoint.save_args(state, config=config, metadata={"chunk": chunk})
+        try:
+            saved = self._manager.save(chunk, args=args, force=True)
+        except ocp.checkpoint_manager.StepAlreadyExistsError as e:
+            raise checkpoint.CheckpointError(
+                f"cannot save: checkpoint {self.path(chunk)} already exists"
+            ) from e
+        if not saved:
+            raise checkpoint.CheckpointError(
+                f"orbax did not save {self.path(chunk)} (an older chunk than "
+                f"the newest, {self._manager.latest_step()}?)"
+            )
+        self._manager.wait_until_finished()
+        return self.path(chunk)
+
+    def check_config(self, chunk: int, config: Any) -> None:
+        """Refuses the checkpoint of ``chunk`` if another configuration wrote it.
+
+        Raises:
+          CheckpointError: as :func:`~acerjax.experiment.checkpoint.check_config`.
+        """
+        checkpoint.check_config(self.path(chunk), config)
 
     def restore(
         self, chunk: int, like: PyTree, *, config: Any, sharding: Any = None
@@ -133,32 +163,3 @@ class CheckpointStore:
         return checkpoint.restore_checkpoint(
             path, like, config=config, sharding=sharding
         )
-
-    def discard_partial(self) -> list[pathlib.Path]:
-        """Deletes leftovers of interrupted saves and deletions.
-
-        Returns:
-          The removed paths (none on processes other than 0, which wait until
-          process 0 has removed them).
-        """
-        removed = []
-        for entry in self.directory.iterdir() if is_primary() else ():
-            hidden = entry.name.startswith(".chunk_")
-            if hidden and (
-                checkpoint.STAGING_MARK in entry.name or _TRASH_MARK in entry.name
-            ):
-                shutil.rmtree(entry, ignore_errors=True)
-                removed.append(entry)
-        sync_processes("acerjax_store_discard_partial")
-        return removed
-
-    def _prune(self):
-        if not is_primary():
-            return
-        for chunk in self.chunks()[: -self.keep]:
-            path = self.path(chunk)
-            # Rename first: a kill during rmtree then leaves a hidden trash dir,
-            # never a half-deleted directory that still looks committed.
-            trash = path.with_name(f".{path.name}{_TRASH_MARK}{uuid.uuid4().hex[:8]}")
-            os.rename(path, trash)
-            shutil.rmtree(trash, ignore_errors=True)

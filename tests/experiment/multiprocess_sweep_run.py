@@ -65,6 +65,7 @@ def main():
     from acerjax.experiment import (
         CheckpointError,
         CheckpointStore,
+        read_manifest,
         restore_checkpoint,
         save_checkpoint,
     )
@@ -145,8 +146,8 @@ def main():
     except CheckpointError as e:
         refused = str(e)
 
-    store = CheckpointStore(out / "checkpoints" / "toy")
-    saved = json.loads((store.path(store.latest()) / "manifest.json").read_text())
+    with CheckpointStore(out / "checkpoints" / "toy") as store:
+        saved = read_manifest(store.path(store.latest()))
     print(
         json.dumps(
             {
@@ -160,9 +161,7 @@ def main():
                 "learners": result.learners,
                 "figures": len(result.figures),
                 "checkpoint_processes": saved.get("processes"),
-                "row_hashed_leaves": sum(
-                    e.get("row_sha256") is not None for e in saved["leaves"]
-                ),
+                "global_leaves": sum(e["global"] for e in saved["leaves"]),
                 "leaves": len(saved["leaves"]),
                 "corrupt_refused": refused,
             }

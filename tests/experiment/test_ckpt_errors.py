@@ -7,6 +7,7 @@ import shutil
 import jax
 import jax.numpy as jnp
 import numpy as np
+import orbax.checkpoint as ocp
 import pytest
 
 from acerjax.experiment import (
@@ -44,6 +45,14 @@ def copy(pristine, tmp_path):
     dst = tmp_path / "ckpt"
     shutil.copytree(path, dst)
     return dst, tree
+
+
+def _manifest_file(path: pathlib.Path) -> pathlib.Path:
+    # orbax's JSON item: one file in the item's directory.
+    (found,) = [
+        f for f in (path / ckpt_module.MANIFEST).iterdir() if f.name == "metadata"
+    ]
+    return found
 
 
 def _largest_array_file(path: pathlib.Path) -> pathlib.Path:
@@ -89,25 +98,25 @@ def test_missing_state_dir_is_refused(copy):
 
 def test_garbled_manifest_is_refused(copy):
     path, tree = copy
-    (path / ckpt_module.MANIFEST).write_text('{"format": "acerjax-check')
+    _manifest_file(path).write_text('{"format": "acerjax-check')
     with pytest.raises(CheckpointError, match="corrupt checkpoint .*bad manifest"):
         restore_checkpoint(path, tree, config=CONFIG)
 
 
 def test_tampered_manifest_dtype_is_refused(copy):
     path, tree = copy
-    manifest = json.loads((path / ckpt_module.MANIFEST).read_text())
+    manifest = json.loads(_manifest_file(path).read_text())
     entry = next(e for e in manifest["leaves"] if e["path"] == "['step']")
     entry["stored_dtype"] = "uint32"  # a manifest that lies about the data
-    (path / ckpt_module.MANIFEST).write_text(json.dumps(manifest))
+    _manifest_file(path).write_text(json.dumps(manifest))
     with pytest.raises(CheckpointError, match=r"leaf 2 \['step'\] was read as int32"):
         restore_checkpoint(path, tree, config=CONFIG)
 
 
 def test_checkpoint_without_manifest_is_partial(copy):
     path, tree = copy
-    (path / ckpt_module.MANIFEST).unlink()
-    with pytest.raises(CheckpointError, match="partial checkpoint .*manifest.json"):
+    shutil.rmtree(path / ckpt_module.MANIFEST)
+    with pytest.raises(CheckpointError, match="partial checkpoint .*manifest/"):
         restore_checkpoint(path, tree, config=CONFIG)
 
 
@@ -149,41 +158,38 @@ def test_save_refuses_to_overwrite(pristine):
         save_checkpoint(path, tree, config=CONFIG)
 
 
-def test_failed_save_leaves_nothing(tmp_path, monkeypatch):
-    def broken_manifest(directory, manifest):
-        raise OSError("disk full")
-
-    monkeypatch.setattr(ckpt_module, "_write_manifest", broken_manifest)
-    with pytest.raises(OSError, match="disk full"):
-        save_checkpoint(tmp_path / "ckpt", _tree(), config=CONFIG)
-    assert list(tmp_path.iterdir()) == []
-
-
-def test_store_never_lists_a_staging_dir(tmp_path, monkeypatch):
+def test_a_save_cut_short_is_never_a_checkpoint(tmp_path, monkeypatch):
     store = CheckpointStore(tmp_path, keep=3)
     store.save(0, _tree(), config=CONFIG)
 
-    # A save killed between orbax's write and the manifest (simulated by
-    # leaving the staging dir behind as SIGKILL would).
+    # A save that dies after orbax wrote the items and before it renamed its
+    # temporary directory (as SIGKILL there would leave it).
     class Killed(BaseException):
         pass
 
-    def killed(directory, manifest):
+    def killed(self, directory):
         raise Killed
 
-    monkeypatch.setattr(ckpt_module, "_write_manifest", killed)
-    monkeypatch.setattr(shutil, "rmtree", lambda *a, **k: None)
+    monkeypatch.setattr(ocp.CompositeCheckpointHandler, "finalize", killed)
     with pytest.raises(Killed):
         store.save(1, _tree(), config=CONFIG)
     monkeypatch.undo()
 
-    staging = [p for p in tmp_path.iterdir() if ckpt_module.STAGING_MARK in p.name]
-    assert len(staging) == 1 and (staging[0] / ckpt_module.STATE).is_dir()
+    unfinished = [p for p in tmp_path.iterdir() if p.name != "chunk_000000"]
+    assert [p.name.split(".")[0] for p in unfinished] == ["chunk_000001"]
+    items = sorted(p.name.split(".")[0] for p in unfinished[0].iterdir())
+    assert ckpt_module.STATE in items and ckpt_module.MANIFEST in items
     assert store.chunks() == [0]
-    with pytest.raises(CheckpointError, match="partial checkpoint"):
-        restore_checkpoint(staging[0], _tree(), config=CONFIG)
-    assert store.discard_partial() == staging
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["chunk_000000"]
+    with pytest.raises(CheckpointError, match="checkpoint"):
+        restore_checkpoint(unfinished[0], _tree(), config=CONFIG)
+    # A rerun opens the store again: orbax removes what the killed save left
+    # (before its first save returns).
+    with CheckpointStore(tmp_path, keep=3) as again:
+        again.save(1, _tree(), config=CONFIG)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "chunk_000000",
+        "chunk_000001",
+    ]
 
 
 def test_store_keeps_the_newest(tmp_path):
@@ -195,6 +201,8 @@ def test_store_keeps_the_newest(tmp_path):
         "chunk_000003",
         "chunk_000004",
     ]
+    with pytest.raises(CheckpointError, match="already exists"):
+        store.save(4, {"c": jnp.asarray(4)}, config=CONFIG)
     assert int(store.restore(4, {"c": jnp.asarray(0)}, config=CONFIG)["c"]) == 4
 
 

@@ -132,10 +132,10 @@ def test_each_process_runs_its_learners_and_resumes(runs):
         # stop condition, every learner has 5 episodes, holds after chunk 2).
         assert line["first_chunks_run"] == 1
         assert (line["resumed_from"], line["chunks_run"]) == (0, 2)
-        # Every leaf of the carry and metrics was written by both processes,
-        # so the manifest checks them row by row.
+        # Every leaf of the carry and metrics was written by both processes
+        # (each its own rows, and their checksums).
         assert line["checkpoint_processes"] == 2
-        assert line["row_hashed_leaves"] == line["leaves"] > 0
+        assert line["global_leaves"] == line["leaves"] > 0
     # 6 learners pad to 8 on 4 devices: process 0 holds rows 0-3, process 1
     # rows 4-7, of which 6 and 7 are padding and dropped.
     assert [line["learners"] for line in lines] == [[0, 1, 2, 3], [4, 5]]
@@ -161,7 +161,8 @@ def test_checkpoints_hold_every_process_shards_and_no_leftovers(runs):
     ckpt = runs["two"]["dir"] / "checkpoints" / "toy"
     assert sorted(p.name for p in ckpt.iterdir()) == ["chunk_000001", "chunk_000002"]
     last = ckpt / "chunk_000002"
-    assert sorted(p.name for p in last.iterdir()) == ["manifest.json", "state"]
+    items = {p.name for p in last.iterdir() if p.is_dir()}
+    assert items == {"manifest", "state"}
     names = {p.name for p in (last / "state").iterdir()}
     assert {"ocdbt.process_0", "ocdbt.process_1"} <= names
 

@@ -1,5 +1,7 @@
 """run_chunks in-process: resume equals an uninterrupted run; refusals."""
 
+import shutil
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -114,7 +116,7 @@ def test_other_config_is_refused(tmp_path):
 
 def test_corrupt_latest_checkpoint_is_refused(tmp_path):
     _run(tmp_path, 2)
-    (tmp_path / "chunk_000001" / ckpt_module.MANIFEST).unlink()
+    shutil.rmtree(tmp_path / "chunk_000001" / ckpt_module.MANIFEST)
     with pytest.raises(CheckpointError, match="partial checkpoint .*chunk_000001"):
         _run(tmp_path, 4)
 

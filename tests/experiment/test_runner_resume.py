@@ -8,6 +8,7 @@ itself (inside a save, after a commit, while logging).
 import json
 import os
 import pathlib
+import re
 import shutil
 import signal
 import subprocess
@@ -45,12 +46,15 @@ def _assert_killed(proc: subprocess.CompletedProcess):
 
 
 def _committed(workdir: pathlib.Path) -> list[str]:
-    return sorted(p.name for p in (workdir / "ckpt").iterdir() if p.name[0] != ".")
+    ckpt = workdir / "ckpt"
+    return sorted(
+        p.name for p in ckpt.iterdir() if re.fullmatch(r"chunk_\d{6}", p.name)
+    )
 
 
 def _staging(workdir: pathlib.Path) -> list[pathlib.Path]:
     ckpt = workdir / "ckpt"
-    return [p for p in ckpt.iterdir() if ckpt_module.STAGING_MARK in p.name]
+    return [p for p in ckpt.iterdir() if ".orbax-checkpoint-tmp" in p.name]
 
 
 @pytest.fixture(scope="module")
@@ -62,13 +66,13 @@ def reference(tmp_path_factory):
 
 
 def test_killed_and_resumed_run_equals_uninterrupted(reference, tmp_path):
-    # 1. Killed inside the save of chunk 2, after orbax wrote the arrays but
-    #    before the manifest: a staging dir with data, no checkpoint 2.
+    # 1. Killed inside the save of chunk 2, after orbax wrote both items but
+    #    before it renamed its temporary directory: no checkpoint 2.
     _assert_killed(_run(tmp_path, "--die-during-save", "2"))
     (staging,) = _staging(tmp_path)
-    assert staging.name.startswith(".chunk_000002")
-    assert (staging / ckpt_module.STATE).is_dir()
-    assert not (staging / ckpt_module.MANIFEST).exists()
+    assert staging.name.startswith("chunk_000002")
+    items = {p.name.split(".")[0] for p in staging.iterdir()}
+    assert {ckpt_module.STATE, ckpt_module.MANIFEST} <= items
     assert _committed(tmp_path) == ["chunk_000000", "chunk_000001"]
 
     # 2. Resumes from chunk 1 (never from the partial 2), is killed while
@@ -78,10 +82,10 @@ def test_killed_and_resumed_run_equals_uninterrupted(reference, tmp_path):
     assert _committed(tmp_path) == ["chunk_000002", "chunk_000003"]
     assert not (tmp_path / "log.csv").read_text().endswith("\n")
 
-    # 3. Resumes from 3, killed right after committing chunk 4 (not yet
-    #    pruned, not yet logged).
+    # 3. Resumes from 3, killed right after committing chunk 4 (orbax has
+    #    pruned chunk 2; chunk 4 is not yet logged).
     _assert_killed(_run(tmp_path, "--die-after-save", "4"))
-    assert _committed(tmp_path) == ["chunk_000002", "chunk_000003", "chunk_000004"]
+    assert _committed(tmp_path) == ["chunk_000003", "chunk_000004"]
     assert "\n4," not in (tmp_path / "log.csv").read_text()
 
     # 4. Resumes from 4 and finishes.

@@ -38,9 +38,10 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 import flax.struct  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+import orbax.checkpoint as ocp  # noqa: E402
 
-from acerjax.experiment import checkpoint as ckpt_module  # noqa: E402
 from acerjax.experiment import csvlog, runner  # noqa: E402
+from acerjax.experiment import store as store_module  # noqa: E402
 
 N_LEARNERS = 3
 BUFFER = 5  # ring-buffer capacity; 4 steps per chunk make it wrap around
@@ -137,26 +138,26 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--keep", type=int, default=2)
     args = parser.parse_args(argv)
 
-    # Kill points inside a save. The library is patched from here so that it
-    # carries no test hooks: the module attributes are looked up at call time.
-    save_checkpoint, write_manifest = (
-        ckpt_module.save_checkpoint,
-        ckpt_module._write_manifest,
-    )
+    # Kill points in a save. The library is patched from here so that it
+    # carries no test hooks: the attributes are looked up at call time.
+    store_save = store_module.CheckpointStore.save
+    finalize = ocp.CompositeCheckpointHandler.finalize
 
-    def save_then_maybe_die(path, state, *, config, metadata=None):
-        out = save_checkpoint(path, state, config=config, metadata=metadata)
-        if metadata["chunk"] == args.die_after_save:
-            _die()  # committed, but neither pruned nor logged
+    def save_then_maybe_die(self, chunk, state, *, config):
+        out = store_save(self, chunk, state, config=config)
+        if chunk == args.die_after_save:
+            _die()  # committed, but not logged
         return out
 
-    def maybe_die_then_write_manifest(directory, manifest):
-        if manifest["metadata"]["chunk"] == args.die_during_save:
-            _die()  # orbax arrays written, manifest and rename not done
-        write_manifest(directory, manifest)
+    def maybe_die_then_finalize(self, directory):
+        # orbax finalizes the items in the temporary directory, then renames it.
+        if f"chunk_{args.die_during_save:06d}" in str(directory):
+            _die()  # every item written, the commit not done
+        return finalize(self, directory)
 
-    ckpt_module.save_checkpoint = save_then_maybe_die
-    ckpt_module._write_manifest = maybe_die_then_write_manifest
+    store_module.CheckpointStore.save = save_then_maybe_die
+    if args.die_during_save is not None:
+        ocp.CompositeCheckpointHandler.finalize = maybe_die_then_finalize
 
     log = csvlog.CsvLogger(args.workdir / "log.csv", COLUMNS)
 
