@@ -165,6 +165,11 @@ def read_manifest(path: str | os.PathLike) -> dict[str, Any]:
     path = pathlib.Path(path)
     if not path.is_dir():
         raise CheckpointError(f"no checkpoint at {path}")
+    if (path / "manifest.json").is_file():
+        raise CheckpointError(
+            f"checkpoint {path} is in an older acerjax format (manifest.json), "
+            "which this version does not read; move it away to start afresh"
+        )
     if not (path / MANIFEST).is_dir():
         raise CheckpointError(
             f"partial checkpoint {path}: {MANIFEST}/ is missing (the save was "

@@ -25,6 +25,13 @@ and the stop condition see per-learner counts all-gathered from every process,
 and at the end process 0 merges the per-process logs into ``{name}_curves.csv``
 (:func:`merge_process_curves`) and writes the figures and the summary
 (``tests/experiment/test_multiprocess.py``).
+
+:func:`run_sweep` is four named steps: :func:`build_batch` (the grid of
+learners, padded and sharded), :func:`compile_programs` (the jitted init and
+chunk, and :class:`ChunkView`, what the host reads of a chunk), then
+:func:`~acerjax.experiment.runner.run_chunks` (restore or init, run a chunk,
+checkpoint it, :func:`log_chunk`, progress, :func:`should_stop`) and
+:func:`finish` (merged CSV, figures titled by :func:`figure_title`, summary).
 """
 
 from __future__ import annotations

@@ -217,3 +217,11 @@ def test_store_refuses_a_renamed_checkpoint(tmp_path):
 def test_store_validates_keep(tmp_path):
     with pytest.raises(ValueError, match="keep"):
         CheckpointStore(tmp_path, keep=0)
+
+
+def test_a_checkpoint_of_the_older_format_is_named_as_such(tmp_path):
+    old = tmp_path / "chunk_000003"
+    (old / "state").mkdir(parents=True)
+    (old / "manifest.json").write_text('{"format": "acerjax-checkpoint-v1"}')
+    with pytest.raises(CheckpointError, match="older acerjax format"):
+        restore_checkpoint(old, {"x": jnp.ones(1)}, config=CONFIG)
