@@ -1,7 +1,8 @@
 """MJX half-cheetah: fixed-point step-sizes vs constant step-sizes (Figs. 11–13).
 
 All learners (settings × seeds) are one vmapped program over a batched MJX
-half-cheetah (1000-step episodes, truncated); the run is split into
+half-cheetah (truncated episodes: 1000 steps by default, ``--time-scale``
+picks another control interval and episode length); the run is split into
 checkpointed chunks and resumes when rerun with the same flags.
 
     python experiments/cheetah.py          # small default (5–10 min, 2 CPU cores)
@@ -46,25 +47,37 @@ def add_flags(p):
     p.add_argument("--buffer-size", type=positive_int, help="replay database size")
     p.add_argument("--solver-iterations", type=positive_int, default=4)
     p.add_argument("--ls-iterations", type=positive_int, default=8)
+    p.add_argument(
+        "--time-scale",
+        default=None,
+        help="a preset of acerjax.envs.cheetah.TIME_SCALES: control interval and "
+        "episode length, e.g. brax (0.05 s, 1000 steps) or paper (0.02 s, 250 "
+        "steps); default: the environment's own",
+    )
 
 
 def make_env(args):
     """The half-cheetah the flags describe (imports MuJoCo: only when run)."""
     from acerjax.envs.cheetah import HalfCheetah
 
-    return HalfCheetah(
+    solver = dict(
         solver_iterations=args.solver_iterations, ls_iterations=args.ls_iterations
     )
+    if args.time_scale is None:
+        return HalfCheetah(**solver)
+    # An unknown name is a ValueError: the scaffold reports it as a flag error.
+    return HalfCheetah.from_time_scale(args.time_scale, **solver)
 
 
 def build_spec(args, size) -> SweepSpec:
     env_steps = pick(args, size, "env_steps")
+    env = make_env(args)
     config = half_cheetah_preset(
-        make_env(args),
+        env,
         comp_steps=pick(args, size, "comp_steps"),
         buffer_size=pick(args, size, "buffer_size"),
         intensity=LinearRamp(min_capacity=100),
-        max_episodes=env_steps // 1000 + 2,
+        max_episodes=env_steps // int(env.default_params.max_steps) + 2,
     )
     return SweepSpec(
         name="cheetah",

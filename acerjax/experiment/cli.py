@@ -186,6 +186,7 @@ class SweepScript:
         """
         # Joins a multi-process run when launched as one (docs/scaling.md),
         # before any JAX computation; a no-op otherwise.
+        from acerjax.experiment.checkpoint import CheckpointError
         from acerjax.experiment.sharding import is_primary, maybe_initialize_distributed
         from acerjax.experiment.sweep import run_sweep  # keeps --help fast
 
@@ -195,14 +196,19 @@ class SweepScript:
         out = self._out(p, args)
         maybe_initialize_distributed()  # before build_spec: envs may use JAX
         spec = self._spec(p, args)
-        result = run_sweep(
-            spec,
-            out,
-            ckpt_dir=args.ckpt_dir,
-            resume=not args.no_resume,
-            progress=False if args.no_progress else (True if args.progress else None),
-            smooth=self.smooth,
-        )
+        try:
+            result = run_sweep(
+                spec,
+                out,
+                ckpt_dir=args.ckpt_dir,
+                resume=not args.no_resume,
+                progress=False if args.no_progress else args.progress or None,
+                smooth=self.smooth,
+            )
+        except (CheckpointError, FileExistsError) as e:
+            # E.g. the same --out with other flags: the checkpoint names the
+            # differing fields; a traceback would add nothing.
+            p.exit(2, f"{p.prog}: error: {e}\n")
         if is_primary():
             report = sweep_report(result, wall_seconds=time.perf_counter() - start)
             print(report, file=file or sys.stdout, flush=True)

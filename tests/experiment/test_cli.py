@@ -92,6 +92,7 @@ def test_cheetah_flags_are_checked_without_building_the_env(capsys):
             cheetah.parser().parse_args(argv)
         assert info.value.code == 2
         assert f"argument {flag}: must be >= 1" in capsys.readouterr().err
+    assert cheetah.parser().parse_args(["--time-scale", "paper"]).time_scale == "paper"
 
 
 def test_a_user_sees_one_line_and_status_2():

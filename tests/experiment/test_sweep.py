@@ -115,3 +115,24 @@ def test_figures_say_what_run_they_show(full_run):
         "toy: 2 settings × 2 seeds, 4 episodes, comp_steps 2, cpu"
     )
     assert "trailing mean over 10 episodes" in title.splitlines()[1]
+
+
+def test_rerun_with_other_flags_is_one_line_naming_the_fields(full_run, capsys):
+    import dataclasses
+
+    from acerjax.experiment.cli import SweepScript
+
+    out, _ = full_run
+    script = SweepScript(
+        name="toy",
+        description="toy",
+        sizes={"small": {}},
+        add_flags=lambda p: None,
+        build_spec=lambda args, size: dataclasses.replace(_spec(), seeds=3),
+    )
+    with pytest.raises(SystemExit) as info:
+        script.main(["--out", str(out), "--no-progress"])
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "different configuration" in err
+    assert "seeds: 2 -> 3" in err
