@@ -139,99 +139,67 @@ def run_chunks(
             raise ValueError(f"{name} must be an int >= 1, got {value!r}")
     if observe is None:
         observe = _same
-    store = CheckpointStore(ckpt_dir, keep=keep)  # removes unfinished saves
-    try:
-        return _run(
-            store,
-            chunk_fn,
-            init_fn,
-            total_chunks,
-            config,
-            observe,
-            on_chunk,
-            on_rewind,
-            progress,
-            stop_when,
-            place,
-            sharding,
-        )
-    finally:
-        store.close()
+    # Opening the store removes what a killed save left behind.
+    with CheckpointStore(ckpt_dir, keep=keep) as store:
+        last = store.latest()
 
-
-def _run(
-    store: CheckpointStore,
-    chunk_fn,
-    init_fn,
-    total_chunks,
-    config,
-    observe,
-    on_chunk,
-    on_rewind,
-    progress,
-    stop_when,
-    place,
-    sharding,
-) -> RunResult:
-    """:func:`run_chunks` on an open store (the arguments are its own)."""
-    last = store.latest()
-
-    if last is None:
-        carry, metrics, first = _strong(init_fn()), None, 0
-        if place is not None:
-            carry = place(carry)
-        if on_rewind is not None:
-            on_rewind(0)
-    else:
-        if last >= total_chunks:
-            raise ValueError(
-                f"total_chunks={total_chunks}, but {store.directory} already holds "
-                f"the checkpoint of chunk {last}: a longer run's directory?"
+        if last is None:
+            carry, metrics, first = _strong(init_fn()), None, 0
+            if place is not None:
+                carry = place(carry)
+            if on_rewind is not None:
+                on_rewind(0)
+        else:
+            if last >= total_chunks:
+                raise ValueError(
+                    f"total_chunks={total_chunks}, but {store.directory} already holds "
+                    f"the checkpoint of chunk {last}: a longer run's directory?"
+                )
+            # Refuse a foreign checkpoint before tracing the learner for templates.
+            store.check_config(last, config)
+            # Structure only: tracing init_fn/chunk_fn costs no device work. The
+            # weak-type flags are dropped as _strong drops them from a real carry.
+            carry_like = jax.tree.map(
+                lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype),
+                jax.eval_shape(init_fn),
             )
-        # Refuse a foreign checkpoint before tracing the learner for templates.
-        store.check_config(last, config)
-        # Structure only: tracing init_fn/chunk_fn costs no device work. The
-        # weak-type flags are dropped as _strong drops them from a real carry.
-        carry_like = jax.tree.map(
-            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), jax.eval_shape(init_fn)
-        )
-        _, metrics_like = jax.eval_shape(chunk_fn, carry_like)
-        like = {"carry": carry_like, "metrics": metrics_like}
-        saved = store.restore(last, like, config=config, sharding=sharding)
-        _log.info(
-            "resuming from the checkpoint of chunk %d in %s", last, store.directory
-        )
-        carry, metrics, first = saved["carry"], saved["metrics"], last + 1
-        if place is not None:
-            carry = place(carry)
-        if on_rewind is not None:
-            on_rewind(last)
-        seen = observe(metrics)
-        if on_chunk is not None:
-            on_chunk(last, carry, seen)
-        if stop_when is not None and stop_when(seen):
-            return RunResult(carry, metrics, seen, last, 0)
-
-    chunks_run = 0
-    if progress is not None:
-        progress.start(first_chunk=first, total_chunks=total_chunks)
-    try:
-        for chunk in range(first, total_chunks):
-            carry, metrics = chunk_fn(carry)
-            carry = _strong(carry)
-            store.save(chunk, {"carry": carry, "metrics": metrics}, config=config)
-            chunks_run += 1
+            _, metrics_like = jax.eval_shape(chunk_fn, carry_like)
+            like = {"carry": carry_like, "metrics": metrics_like}
+            saved = store.restore(last, like, config=config, sharding=sharding)
+            _log.info(
+                "resuming from the checkpoint of chunk %d in %s", last, store.directory
+            )
+            carry, metrics, first = saved["carry"], saved["metrics"], last + 1
+            if place is not None:
+                carry = place(carry)
+            if on_rewind is not None:
+                on_rewind(last)
             seen = observe(metrics)
             if on_chunk is not None:
-                on_chunk(chunk, carry, seen)
-            if progress is not None:
-                progress.update(seen)
+                on_chunk(last, carry, seen)
             if stop_when is not None and stop_when(seen):
-                break
-    finally:
+                return RunResult(carry, metrics, seen, last, 0)
+
+        chunks_run = 0
         if progress is not None:
-            progress.close()
-    return RunResult(carry, metrics, seen, last, chunks_run)
+            progress.start(first_chunk=first, total_chunks=total_chunks)
+        try:
+            for chunk in range(first, total_chunks):
+                carry, metrics = chunk_fn(carry)
+                carry = _strong(carry)
+                store.save(chunk, {"carry": carry, "metrics": metrics}, config=config)
+                chunks_run += 1
+                seen = observe(metrics)
+                if on_chunk is not None:
+                    on_chunk(chunk, carry, seen)
+                if progress is not None:
+                    progress.update(seen)
+                if stop_when is not None and stop_when(seen):
+                    break
+        finally:
+            if progress is not None:
+                progress.close()
+        return RunResult(carry, metrics, seen, last, chunks_run)
 
 
 def _same(metrics: Metrics) -> Metrics:
