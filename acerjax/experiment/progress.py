@@ -45,6 +45,7 @@ class ChunkProgress:
         env_steps_per_chunk: int,
         stats_fn: Callable[[Any], Mapping[str, Any]] | None = None,
         fraction_fn: Callable[[Any], float] | None = None,
+        totals: Mapping[str, float] | None = None,
         enabled: bool | None = None,
         desc: str = "train",
         file: IO[str] | None = None,
@@ -60,6 +61,8 @@ class ChunkProgress:
             (in [0, 1]), for the estimate of the time left of a run that may
             stop early (e.g. once every learner finished its episodes);
             ``None``: chunks done / total chunks.
+          totals: ``{name: total}`` of statistics the lines show as
+            ``value/total`` (e.g. ``{"episodes": 30}``).
           enabled: ``True`` always draws the bar, ``False`` shows nothing,
             ``None`` draws the bar when ``file`` is a terminal and writes a
             line per chunk when it is not.
@@ -76,6 +79,7 @@ class ChunkProgress:
         self.env_steps_per_chunk = env_steps_per_chunk
         self.stats_fn = stats_fn
         self.fraction_fn = fraction_fn
+        self.totals = dict(totals or {})
         self.enabled = enabled
         self.desc = desc
         self.file = file
@@ -157,7 +161,10 @@ class ChunkProgress:
             eta = _clock(elapsed / (done - f0) * (1.0 - done))
         else:
             eta = "?"
-        shown = "".join(f", {k} {v:.4g}" for k, v in stats.items())
+        shown = "".join(
+            f", {k} {v:.4g}" + (f"/{self.totals[k]:.4g}" if k in self.totals else "")
+            for k, v in stats.items()
+        )
         file = sys.stderr if self.file is None else self.file
         print(
             f"{self.desc}: chunk {self._chunk}/{self._total}{shown}, "

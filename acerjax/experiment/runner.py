@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 
 from acerjax.experiment.progress import ChunkProgress
+from acerjax.experiment.sharding import sync_processes
 from acerjax.experiment.store import CheckpointStore
 
 _log = logging.getLogger(__name__)
@@ -180,6 +181,10 @@ def run_chunks(
             if stop_when is not None and stop_when(seen):
                 return RunResult(carry, metrics, seen, last, 0)
 
+        # With several processes: the chunk's first collective gives a late
+        # peer only 30 s (Gloo on CPUs), and processes drift apart while they
+        # restore or build the carry; meet on the coordination service first.
+        sync_processes("acerjax_run_chunks_start")
         chunks_run = 0
         if progress is not None:
             progress.start(first_chunk=first, total_chunks=total_chunks)

@@ -455,6 +455,7 @@ def make_progress(
         env_steps_per_chunk=spec.chunk_steps * batch.num,
         stats_fn=stats,
         fraction_fn=fraction,
+        totals={} if spec.episodes is None else {"episodes": spec.episodes},
         enabled=enabled if is_primary() else False,
         desc=spec.name,
     )

@@ -63,6 +63,7 @@ def test_a_log_that_is_no_terminal_gets_a_line_per_chunk():
         env_steps_per_chunk=10,
         stats_fn=_stats,
         fraction_fn=lambda m: float(m["train/return"][0]) / 4,
+        totals={"return": 9},
         desc="octopus",
         file=out,
     )
@@ -72,9 +73,9 @@ def test_a_log_that_is_no_terminal_gets_a_line_per_chunk():
     progress.close()
     lines = out.getvalue().splitlines()
     assert len(lines) == 3  # no bar drawn, one line per chunk
-    assert lines[0].startswith("octopus: chunk 2/8, return 1.5, elapsed 0:0")
+    assert lines[0].startswith("octopus: chunk 2/8, return 1.5/9, elapsed 0:0")
     assert "ETA " in lines[0] and "ETA ?" not in lines[0]
-    assert lines[1].startswith("octopus: chunk 3/8, return 2.5,")
+    assert lines[1].startswith("octopus: chunk 3/8, return 2.5/9,")
     # fraction_fn says the run is done (it may stop before its last chunk).
     assert lines[2].startswith("octopus: chunk 4/8,") and lines[2].endswith("ETA done")
 
