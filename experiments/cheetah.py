@@ -18,7 +18,6 @@ from __future__ import annotations
 
 from acerjax.acer import LinearRamp, half_cheetah_preset
 from acerjax.experiment.cli import SweepScript, pick, positive_int
-from acerjax.experiment.sweep import SweepSpec
 
 SIZES = {
     "small": dict(
@@ -69,7 +68,10 @@ def make_env(args):
     return HalfCheetah.from_time_scale(args.time_scale, **solver)
 
 
-def build_spec(args, size) -> SweepSpec:
+def build_spec(args, size):
+    # Imported here: --help and flag errors need neither orbax nor matplotlib.
+    from acerjax.experiment.sweep import SweepSpec
+
     env_steps = pick(args, size, "env_steps")
     env = make_env(args)
     config = half_cheetah_preset(

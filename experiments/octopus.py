@@ -17,7 +17,6 @@ from __future__ import annotations
 
 from acerjax.acer import LinearRamp, octopus_preset
 from acerjax.experiment.cli import SweepScript, pick, positive_int
-from acerjax.experiment.sweep import SweepSpec
 
 SIZES = {
     "small": dict(
@@ -51,7 +50,10 @@ def add_flags(p):
     )
 
 
-def build_spec(args, size) -> SweepSpec:
+def build_spec(args, size):
+    # Imported here: --help and flag errors need neither orbax nor matplotlib.
+    from acerjax.experiment.sweep import SweepSpec
+
     episodes = pick(args, size, "episodes")
     config = octopus_preset(
         comp_steps=pick(args, size, "comp_steps"),
