@@ -91,3 +91,48 @@ def test_resume_after_losing_checkpoints_gives_identical_results(full_run, tmp_p
     for key in ("episode/return", "episode/length", "train/env_steps"):
         np.testing.assert_array_equal(again.metrics[key], result_full.metrics[key])
         np.testing.assert_array_equal(first.metrics[key], result_full.metrics[key])
+
+
+def test_the_user_is_told_where_results_went_and_what_they_say(full_run):
+    from acerjax.experiment.cli import sweep_report
+
+    out, result = full_run
+    report = sweep_report(result, wall_seconds=75.0)
+    assert f"curves:  {out / 'toy_curves.csv'}" in report
+    assert f"summary: {out / 'toy_summary.json'}" in report
+    assert f"figures: {out / 'figures'} (6 PNG files)" in report
+    table = [ln for ln in report.splitlines() if ln.startswith("| const_1e-02 |")]
+    assert len(table) == 4  # one verdict per stage of the 4 episodes
+    assert all(ln.split("|")[5].strip() in ("better", "tie", "worse") for ln in table)
+    assert report.splitlines()[-1].startswith("wall time 75 s (")
+
+
+def test_figures_say_what_run_they_show(full_run):
+    from acerjax.experiment.sweep import build_batch, figure_title
+
+    title = figure_title(_spec(), build_batch(_spec(), None), smooth=10)
+    assert title.splitlines()[0] == (
+        "toy: 2 settings × 2 seeds, 4 episodes, comp_steps 2, cpu"
+    )
+    assert "trailing mean over 10 episodes" in title.splitlines()[1]
+
+
+def test_rerun_with_other_flags_is_one_line_naming_the_fields(full_run, capsys):
+    import dataclasses
+
+    from acerjax.experiment.cli import SweepScript
+
+    out, _ = full_run
+    script = SweepScript(
+        name="toy",
+        description="toy",
+        sizes={"small": {}},
+        add_flags=lambda p: None,
+        build_spec=lambda args, size: dataclasses.replace(_spec(), seeds=3),
+    )
+    with pytest.raises(SystemExit) as info:
+        script.main(["--out", str(out), "--no-progress"])
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "different configuration" in err
+    assert "seeds: 2 -> 3" in err
