@@ -138,9 +138,14 @@ _CX = {name: i for i, name in enumerate(_COEF_ROWS)}
 
 
 def _spread(values: jax.Array, nodes: np.ndarray, fill: float) -> jax.Array:
-    """``[32]`` row with ``values[i]`` at node ``nodes[i]`` and ``fill`` elsewhere."""
-    row = jnp.full((_NP,), fill, values.dtype)
-    return row.at[nodes].set(values.reshape(-1))
+    """``[32]`` row with ``values[i]`` at node ``nodes[i]`` and ``fill`` elsewhere.
+
+    A gather with constant indices (XLA fuses every row into one loop).
+    """
+    source = np.full(_NP, values.size, np.int32)
+    source[nodes] = np.arange(values.size)
+    padded = jnp.concatenate([values.reshape(-1), jnp.full((1,), fill, values.dtype)])
+    return padded[source]
 
 
 def coefficient_table(params: OctopusParams, dtype) -> jax.Array:
@@ -152,20 +157,20 @@ def coefficient_table(params: OctopusParams, dtype) -> jax.Array:
     coef = _coefficients(_physical(params, dtype))
     k = np.arange(1, constants.N_PAIRS)
     distal = np.concatenate([_upper(k), _lower(k)])  # [2, 10] row-major order
-    trans = np.concatenate([_upper(k), _lower(k)])
-    comp_at = _lower(np.arange(1, constants.N_PAIRS))  # compartment k at L_{k+1}
+    comp_at = _lower(k)  # compartment k − 1 at L_k
+    nodes = np.arange(_N)
     rows = {
         "rest_long": _spread(coef.rest_long, distal, 1.0),
         "ka_long": _spread(coef.ka_long, distal, 0.0),
         "kp_long": _spread(coef.kp_long, distal, 0.0),
         "kd_long": _spread(coef.kd_long, distal, 0.0),
-        "rest_trans": _spread(jnp.tile(coef.rest_trans, 2), trans, 1.0),
-        "ka_trans": _spread(jnp.tile(coef.ka_trans, 2), trans, 0.0),
-        "kp_trans": _spread(jnp.tile(coef.kp_trans, 2), trans, 0.0),
-        "kd_trans": _spread(jnp.tile(coef.kd_trans, 2), trans, 0.0),
+        "rest_trans": _spread(jnp.tile(coef.rest_trans, 2), distal, 1.0),
+        "ka_trans": _spread(jnp.tile(coef.ka_trans, 2), distal, 0.0),
+        "kp_trans": _spread(jnp.tile(coef.kp_trans, 2), distal, 0.0),
+        "kd_trans": _spread(jnp.tile(coef.kd_trans, 2), distal, 0.0),
         "area0": _spread(coef.area0, comp_at, 1.0),
-        "gravity_force": _spread(coef.gravity_force, np.arange(_N), 0.0),
-        "inv_masses": _spread(coef.inv_masses, np.arange(_N), 1.0),
+        "gravity_force": _spread(coef.gravity_force, nodes, 0.0),
+        "inv_masses": _spread(coef.inv_masses, nodes, 1.0),
     }
     for name in _COEF_ROWS[len(rows) :]:
         rows[name] = jnp.full((_NP,), getattr(coef, name), dtype)
@@ -378,24 +383,43 @@ def _kernel(
         ax, ay = accelerations(x, y, vx, vy)
         return vx, vy, ax, ay
 
-    def axpy(a, k, s):
-        return tuple(si + a * ki for si, ki in zip(s, k, strict=True))
+    def force_evaluation(i, carry):
+        """Stage ``i % 4`` of RK4 substep ``i // 4``: one loop body for all
+        100 evaluations (a quarter of the code of unrolled stages).
 
-    def rk4_substep(_, s):
-        k1 = deriv(s)
-        k2 = deriv(axpy(half_h, k1, s))
-        k3 = deriv(axpy(half_h, k2, s))
-        k4 = deriv(axpy(h, k3, s))
-        return tuple(
-            si + sixth_h * (a + 2.0 * b + 2.0 * c + d)
-            for si, a, b, c, d in zip(s, k1, k2, k3, k4, strict=True)
+        Classical RK4 as in the reference: stage inputs s + a k with
+        a = (0, h/2, h/2, h), the sum (((k1 + 2 k2) + 2 k3) + k4) accumulated
+        in that order, s + h/6 · sum after the fourth stage.
+        """
+        s, k, acc = carry
+        stage = i % 4
+        a = jnp.where(stage == 3, h, half_h)
+        k = deriv(
+            tuple(
+                jnp.where(stage == 0, si, si + a * ki)
+                for si, ki in zip(s, k, strict=True)
+            )
         )
+        w = jnp.where((stage == 1) | (stage == 2), 2.0, 1.0).astype(dtype)
+        acc = tuple(
+            jnp.where(stage == 0, ki, ai + w * ki)
+            for ai, ki in zip(acc, k, strict=True)
+        )
+        s = tuple(
+            jnp.where(stage == 3, si + sixth_h * ai, si)
+            for si, ai in zip(s, acc, strict=True)
+        )
+        return s, k, acc
 
     x, y = load_state(pos_ref, 0), load_state(pos_ref, 1)
     # The base pair is fixed: its velocity is 0 whatever was passed in.
     vx = jnp.where(free, load_state(vel_ref, 0), 0.0)
     vy = jnp.where(free, load_state(vel_ref, 1), 0.0)
-    x, y, vx, vy = lax.fori_loop(0, n_substeps, rk4_substep, (x, y, vx, vy))
+    state = (x, y, vx, vy)
+    zeros = tuple(jnp.zeros_like(v) for v in state)
+    (x, y, vx, vy), _, _ = lax.fori_loop(
+        0, 4 * n_substeps, force_evaluation, (state, zeros, zeros)
+    )
     for ref, c, value in (
         (pos_out_ref, 0, x),
         (pos_out_ref, 1, y),
