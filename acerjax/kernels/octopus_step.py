@@ -392,17 +392,21 @@ def _kernel(
         in that order, s + h/6 · sum after the fourth stage.
         """
         s, k, acc = carry
-        stage = i % 4
-        a = jnp.where(stage == 3, h, half_h)
-        k = deriv(
-            tuple(
-                jnp.where(stage == 0, si, si + a * ki)
-                for si, ki in zip(s, k, strict=True)
+        stage = lax.rem(i, 4)
+        # Only selects of whole node vectors: Triton's lowering mistypes a
+        # select between two scalar constants.
+        inputs = tuple(
+            jnp.where(
+                stage == 0,
+                si,
+                jnp.where(stage == 3, si + h * ki, si + half_h * ki),
             )
+            for si, ki in zip(s, k, strict=True)
         )
-        w = jnp.where((stage == 1) | (stage == 2), 2.0, 1.0).astype(dtype)
+        k = deriv(inputs)
+        doubled = (stage == 1) | (stage == 2)
         acc = tuple(
-            jnp.where(stage == 0, ki, ai + w * ki)
+            jnp.where(stage == 0, ki, jnp.where(doubled, ai + 2.0 * ki, ai + ki))
             for ai, ki in zip(acc, k, strict=True)
         )
         s = tuple(
