@@ -177,6 +177,23 @@ def coefficient_table(params: OctopusParams, dtype) -> jax.Array:
     return jnp.stack([rows[name] for name in _COEF_ROWS])
 
 
+def work_per_step(n_arms: int, dtype) -> dict[str, float]:
+    """Executed arithmetic and HBM bytes of one control step of ``n_arms`` arms.
+
+    An estimate from the kernel's structure (padding included, repulsion's
+    ``exp``/``log`` off): per force evaluation 16 gathers of 2 · 32² select/adds,
+    6 · 32² for the pair distances and ≈ 150 · 32 for muscles, pressure and
+    drag; 100 evaluations. Bytes: the state read and written, the activations.
+    """
+    per_evaluation = 16 * 2 * _NP**2 + 6 * _NP**2 + 150 * _NP
+    itemsize = jnp.dtype(dtype).itemsize
+    state = 2 * _N * 2  # positions and velocities
+    return {
+        "flops": float(n_arms * 4 * 25 * per_evaluation),
+        "bytes": float(n_arms * (2 * state + constants.ACTION_DIM) * itemsize),
+    }
+
+
 def _safe_unit(ex, ey):
     """``(|e|, e/|e|)`` with ``unit(0) = 0``, as in the reference."""
     length = jnp.sqrt(ex * ex + ey * ey)

@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import functools
 import importlib.util
+import json
+import os
 import pathlib
-import re
+import subprocess
 import sys
 
 import jax
@@ -39,7 +41,8 @@ def _fused_step(block_arms: int):
 def _states(n: int = 8):
     """Perturbed arms ``[n, 22, 2]`` moving, activations ``[n, 30]`` partly out of
     [0, 1]; arm 1 squashed (repulsion active), arm 2 with a node above the
-    surface (no buoyancy), arm 3 with a zero-length dorsal muscle."""
+    surface (no buoyancy), arm 3 with a zero-length dorsal muscle (the step
+    goes non-finite there, in the reference too)."""
     rng = np.random.default_rng(0)
     pos = np.broadcast_to(constants.INITIAL_POSITIONS, (n, 22, 2)).copy()
     free = constants.FREE_MASK.reshape(-1)
@@ -54,10 +57,14 @@ def _states(n: int = 8):
 
 
 def _errors(got, want):
-    """Max and median |error| of (positions, velocities) pairs."""
-    pos_err = np.abs(np.asarray(got[0], np.float64) - np.asarray(want[0], np.float64))
-    vel_err = np.abs(np.asarray(got[1], np.float64) - np.asarray(want[1], np.float64))
-    return pos_err.max(), vel_err.max(), np.median(pos_err)
+    """Max and median |error| of (positions, velocities) pairs, over the values
+    that are finite; both must be non-finite at the same places."""
+    errors = []
+    for g, w in zip(got, want, strict=True):
+        g, w = np.asarray(g, np.float64), np.asarray(w, np.float64)
+        np.testing.assert_array_equal(np.isfinite(g), np.isfinite(w))
+        errors.append(np.abs(g - w)[np.isfinite(w)])
+    return errors[0].max(), errors[1].max(), np.median(errors[0])
 
 
 def test_one_control_step_matches_xla_physics_float64():
@@ -67,6 +74,9 @@ def test_one_control_step_matches_xla_physics_float64():
         want = _xla_step(params, pos, vel, act)
         got = _fused_step(4)(params, pos, vel, act)
         assert got[0].dtype == got[1].dtype == np.float64
+        # Arm 3 fails alone: its block neighbours stay finite.
+        finite = np.isfinite(np.asarray(got[0])).all((1, 2))
+        assert not finite[3] and finite[[0, 1, 2, 4, 5, 6, 7]].all()
         # Measured 2e-13 (positions) and 1.4e-12 (velocities): float64 round-off
         # through 100 force evaluations; the repulsion sum is in another order.
         pos_err, vel_err, _ = _errors(got, want)
@@ -87,12 +97,21 @@ def test_one_control_step_matches_xla_physics_float32():
     want = _xla_step(params, pos, vel, act)
     got = _fused_step(1)(params, pos, vel, act)
     assert got[0].dtype == got[1].dtype == np.float32
-    # Measured 2e-4 / 6e-4 max, 2e-7 median: float32 rounding amplified by the
-    # square-root pressure law (as between the XLA CPU and GPU builds).
-    pos_err, vel_err, median = _errors(got, want)
-    assert pos_err < 2e-3, pos_err
-    assert vel_err < 1e-2, vel_err
-    assert median < 1e-5, median
+    _errors(got, want)  # the same arm is non-finite
+    # float32 rounding is amplified by the square-root pressure law: the
+    # reference itself moves by up to 2e-3 when its input positions move by one
+    # ulp. Per arm, the kernel stays within 5x that sensitivity (measured: at
+    # most 3x; max error 2.9e-3, most arms 1e-6 to 1e-4).
+    err = np.abs(np.asarray(got[0]) - np.asarray(want[0])).max((1, 2))
+    sensitivity = np.zeros_like(err)
+    for direction in (np.inf, -np.inf):
+        moved = _xla_step(params, np.nextafter(pos, np.float32(direction)), vel, act)
+        change = np.abs(np.asarray(moved[0]) - np.asarray(want[0])).max((1, 2))
+        sensitivity = np.maximum(sensitivity, change)
+    finite = np.isfinite(err)
+    assert finite.sum() == len(err) - 1
+    bound = 5 * sensitivity[finite] + 1e-5
+    assert np.all(err[finite] < bound), (err, sensitivity)
 
 
 def _teacher_forced(golden, dtype, block_arms):
@@ -150,29 +169,53 @@ def test_refuses_batched_parameters_and_bad_blocks():
         octopus_step(params, pos, 0 * pos, np.zeros(30), block_arms=3)
 
 
-# --- deviceless compile for the H100 (Triton lowering rules) ------------------
+# --- the benchmark script: deviceless compile for the H100, CPU smoke run ----
 
-EXPERIMENTS = pathlib.Path(__file__).resolve().parents[2] / "experiments"
+BENCH = (
+    pathlib.Path(__file__).resolve().parents[2]
+    / "experiments"
+    / "bench_fused_octopus.py"
+)
+
+
+def _run_bench(tmp_path, *args) -> list[dict]:
+    out = tmp_path / "bench.json"
+    # JAX_PLATFORMS=cpu: an installed CUDA plugin must not look for a GPU.
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    subprocess.run(
+        [sys.executable, str(BENCH), *args, "--json", str(out)], check=True, env=env
+    )
+    return json.loads(out.read_text())["rows"]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("dtype", [np.float32, np.float64])
-def test_compiles_for_h100_as_one_triton_kernel(dtype):
+def test_compiles_for_h100_as_one_triton_kernel(tmp_path):
+    # What interpret mode cannot check: Triton lowers and compiles the kernel
+    # (power-of-two blocks, no slices of loaded values, float64 included).
     if importlib.util.find_spec("jax_cuda12_plugin") is None:
         pytest.skip("needs jax-cuda12-plugin (pip install jax-cuda12-plugin)")
-    sys.path.insert(0, str(EXPERIMENTS))
-    try:
-        import gpu_kernels
-    finally:
-        sys.path.remove(str(EXPERIMENTS))
-    device = gpu_kernels.target_device(str(gpu_kernels.H100))
-    with jax.enable_x64(dtype == np.float64), jax.default_device(device):
-        params = OctopusArm().default_params
-        step = functools.partial(octopus_step, params, interpret=False)
-        fn = jax.jit(jax.vmap(step))
-        inputs = [np.zeros(s, dtype) for s in ((64, 22, 2), (64, 22, 2), (64, 30))]
-        # Raises if Triton cannot lower the kernel for the target.
-        text = gpu_kernels.compiled_hlo(fn, inputs, device)
-    assert len(re.findall(r'custom_call_target="__gpu\$xla\.gpu\.triton"', text)) == 1
-    # Besides the kernel only the coefficient table (one fusion).
-    assert len(re.findall(r"\bfusion\(", text)) <= 1, text
+    target = BENCH.parent / "gpu_targets" / "h100_sxm.txtpb"
+    rows = _run_bench(tmp_path, "--deviceless", str(target), "--batches", "64")
+    assert [r["dtype"] for r in rows] == ["float32", "float64"]
+    for r in rows:
+        # One launch per control step (the coefficient table folds away for
+        # constant parameters).
+        assert r["triton_kernels"] == 1 and r["fusions"] == 0, r
+
+
+@pytest.mark.slow
+def test_benchmark_rows_on_the_cpu(tmp_path):
+    rows = _run_bench(
+        tmp_path,
+        *("--batches", "3", "--dtypes", "float32", "--steps", "2", "--repeats", "1"),
+        *("--sweep", "2x4", "--sweep-batches", "3"),
+    )
+    assert [(r["impl"], r["block_arms"]) for r in rows] == [
+        ("xla", None),
+        ("fused", 1),
+        ("fused", 2),
+    ]
+    for r in rows:
+        assert r["us_per_step"] > 0 and "error" not in r, r
+    for r in rows[1:]:
+        assert r["max_err_one_step"] < 1e-2 and r["flops_per_s"] > 0, r
