@@ -544,7 +544,7 @@ def octopus_step(
       ((22, 2), True)
 
     References:
-      Spec ``octopus-arm.md`` §3–§4 (ICML'06 octopus simulator).
+      ``docs/octopus_arm.md`` §3–§4 (the ICML'06 octopus simulator).
     """
     positions, velocities = jnp.asarray(positions), jnp.asarray(velocities)
     if positions.shape != (_N, 2):

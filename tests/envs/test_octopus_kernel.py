@@ -219,3 +219,25 @@ def test_benchmark_rows_on_the_cpu(tmp_path):
         assert r["us_per_step"] > 0 and "error" not in r, r
     for r in rows[1:]:
         assert r["max_err_one_step"] < 1e-2 and r["flops_per_s"] > 0, r
+
+
+def test_environment_steps_with_the_kernel():
+    with jax.enable_x64(True):
+        xla, fused = OctopusArm(), OctopusArm(physics="pallas")
+        assert "physics='pallas'" in repr(fused)
+        params = xla.default_params
+        pos, vel, _ = (a[:2] for a in _states())
+
+        def step(env):
+            _, state = jax.vmap(env.reset_to, in_axes=(None, None, 0, 0))(
+                params, np.array([8.0, 1.0]), pos, vel
+            )
+            return jax.jit(jax.vmap(env.step, in_axes=(None, 0, None, None)))(
+                jax.random.key(0), state, 2, params
+            )
+
+        (obs, _, reward, *_), (obs_f, _, reward_f, *_) = step(xla), step(fused)
+        np.testing.assert_allclose(obs_f, obs, atol=1e-10)
+        np.testing.assert_allclose(reward_f, reward, atol=1e-10)
+    with pytest.raises(ValueError, match="physics"):
+        OctopusArm(physics="cuda")

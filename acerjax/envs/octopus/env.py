@@ -21,6 +21,7 @@ from acerjax.envs.octopus.structs import (
 from acerjax.envs.octopus.task import point_reward, sample_goal, tip_distance, touches
 
 ACTION_MODES = ("discrete", "continuous")
+PHYSICS = ("xla", "pallas")
 
 
 @struct.dataclass
@@ -78,16 +79,32 @@ class OctopusArm(Environment[OctopusState, OctopusParams]):
       ``docs/octopus_arm.md``.
     """
 
-    def __init__(self, actions: str = "discrete", observation: str = "paper"):
+    def __init__(
+        self,
+        actions: str = "discrete",
+        observation: str = "paper",
+        physics: str = "xla",
+    ):
         if actions not in ACTION_MODES:
             raise ValueError(f"actions must be one of {ACTION_MODES}, got {actions!r}")
         if observation not in MODES:
             raise ValueError(f"observation must be one of {MODES}, got {observation!r}")
+        if physics not in PHYSICS:
+            raise ValueError(f"physics must be one of {PHYSICS}, got {physics!r}")
         self.actions = actions
         self.observation = observation
+        self.physics = physics
+        if physics == "pallas":  # imported here: Pallas loads only when chosen
+            from acerjax.kernels.octopus_step import octopus_step as step
+        else:
+            step = physics_step
+        self._physics_step = step
 
     def __repr__(self) -> str:
-        return f"OctopusArm(actions={self.actions!r}, observation={self.observation!r})"
+        return (
+            f"OctopusArm(actions={self.actions!r}, observation={self.observation!r}, "
+            f"physics={self.physics!r})"
+        )
 
     @property
     def default_params(self) -> OctopusParams:
@@ -119,7 +136,7 @@ class OctopusArm(Environment[OctopusState, OctopusParams]):
         activations = jnp.asarray(params.action_table, dtype)[rows]  # [A, 30]
         pos0 = jnp.asarray(constants.INITIAL_POSITIONS, dtype)
         pos0 = jnp.broadcast_to(pos0, (len(params.start_actions),) + pos0.shape)
-        step = jax.vmap(physics_step, in_axes=(None, 0, 0, 0))
+        step = jax.vmap(self._physics_step, in_axes=(None, 0, 0, 0))
 
         def perturb_step(carry, _):
             pos, vel = step(params, *carry, activations)
@@ -225,7 +242,7 @@ class OctopusArm(Environment[OctopusState, OctopusParams]):
         del key  # deterministic
         dtype = state.positions.dtype
         activations = self.activations(action, params).astype(dtype)
-        positions, velocities = physics_step(
+        positions, velocities = self._physics_step(
             params, state.positions, state.velocities, activations
         )
         new_distance = tip_distance(positions, state.goal)
