@@ -60,7 +60,7 @@ def _inputs(batch: int, dtype: str):
     return tuple(jnp.asarray(a, dtype) for a in (pos, vel, act))
 
 
-def _rollout(step, params, steps: int):
+def _rollout(step, params, steps: int, unroll: int):
     """``steps`` control steps of a batched ``step`` in one compiled scan."""
     batched = jax.vmap(step, in_axes=(None, 0, 0, 0))
 
@@ -69,7 +69,9 @@ def _rollout(step, params, steps: int):
         def control_step(carry, _):
             return batched(params, *carry, act), None
 
-        (pos, vel), _ = jax.lax.scan(control_step, (pos, vel), None, length=steps)
+        (pos, vel), _ = jax.lax.scan(
+            control_step, (pos, vel), None, length=steps, unroll=unroll
+        )
         return pos, vel
 
     return rollout
@@ -92,12 +94,20 @@ def _reference_step(batch: int, dtype: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def time_row(impl, batch, dtype, steps, repeats, block_arms=None, num_warps=None):
-    """One timed row (``impl`` "xla" or "fused")."""
+    """One timed row (``impl`` "xla" or "fused").
+
+    The fused rows unroll the scan of control steps: one kernel launch after
+    another, without the loop's per-iteration device-host synchronisation,
+    which would cost as much as the kernel. The XLA rows keep the loop (its own
+    substep loop synchronises 5 times per control step anyway, and unrolling
+    20 of them would multiply its compile time).
+    """
     with _x64(dtype):
         params = OctopusArm().default_params
         pos, vel, act = _inputs(batch, dtype)
         step = _steppers(block_arms, num_warps)
-        rollout = _rollout(step, params, steps)
+        unroll = steps if impl == "fused" else 1
+        rollout = _rollout(step, params, steps, unroll)
         t0 = time.perf_counter()
         compiled = rollout.lower(pos, vel, act).compile()
         compile_s = time.perf_counter() - t0
@@ -112,6 +122,7 @@ def time_row(impl, batch, dtype, steps, repeats, block_arms=None, num_warps=None
             dtype=dtype,
             batch=batch,
             steps=steps,
+            scan_unroll=unroll,
             block_arms=block_arms,
             num_warps=num_warps,
             compile_s=round(compile_s, 2),
