@@ -5,20 +5,21 @@
     JAX_PLATFORMS=cpu python experiments/bench_fused_octopus.py \\
         --deviceless experiments/gpu_targets/h100_sxm.txtpb --batches 64
 
-Each row: ``--steps`` control steps of ``batch`` arms inside one ``lax.scan``
-(fixed random activations, no resets), compiled once, best of ``--repeats``
-timed calls; ``us_per_step`` = call time / steps. The XLA reference is
-``vmap(physics_step)`` (default ``substep_unroll``); the fused kernel is
+Each row: ``--steps`` chained calls of one compiled control step of ``batch``
+arms (fixed random activations), dispatched asynchronously and synchronised
+once, best of ``--repeats``; ``us_per_step`` = time / steps. The XLA reference
+is ``vmap(physics_step)`` (default ``substep_unroll``); the fused kernel is
 ``vmap(octopus_step)`` with its default launch settings and, at the batches of
-``--sweep-batches``, the ``(block_arms, num_warps)`` pairs of ``--sweep``.
-Every fused row also records ``max_err_one_step``: its first control step
-against the XLA one from the same state (float64: round-off; float32: rounding
-amplified by the pressure law, ~1e-3). Rows are written to the JSON file as
-they are measured; no row is started after ``--deadline-s``.
+``--sweep-batches``, the settings of ``--sweep`` (``block_arms x num_warps``,
+optionally ``:registers`` or ``:memory`` for the neighbour access). Every
+fused row also records ``max_err_one_step``: its first control step against
+the XLA one from the same state (float64: round-off; float32: rounding
+amplified by the pressure law, up to ~1e-2). Rows are written to the JSON file
+as they are measured; no row is started after ``--deadline-s``.
 
 ``--deviceless TARGET`` compiles the fused step for a CUDA target-config file
-without a GPU (as ``experiments/gpu_kernels.py`` does) and records the kernels
-of the compiled program instead of timing.
+without a GPU (as ``experiments/gpu_kernels.py`` does), with either neighbour
+access, and records the kernels of the compiled program instead of timing.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from acerjax.envs.octopus import OctopusArm, constants, physics_step
-from acerjax.kernels.octopus_step import octopus_step, work_per_step
+from acerjax.kernels.octopus_step import NEIGHBOURS, octopus_step, work_per_step
 
 # Card peaks for the achieved-rate columns (H100 SXM, dense, no tensor cores).
 PEAKS = {"float32_flops": 67e12, "float64_flops": 34e12, "hbm_bytes": 3.35e12}
@@ -60,86 +61,67 @@ def _inputs(batch: int, dtype: str):
     return tuple(jnp.asarray(a, dtype) for a in (pos, vel, act))
 
 
-def _rollout(step, params, steps: int, unroll: int):
-    """``steps`` control steps of a batched ``step`` in one compiled scan."""
-    batched = jax.vmap(step, in_axes=(None, 0, 0, 0))
-
-    @jax.jit
-    def rollout(pos, vel, act):
-        def control_step(carry, _):
-            return batched(params, *carry, act), None
-
-        (pos, vel), _ = jax.lax.scan(
-            control_step, (pos, vel), None, length=steps, unroll=unroll
-        )
-        return pos, vel
-
-    return rollout
-
-
-def _steppers(block_arms: int | None, num_warps: int | None):
+def _steppers(block_arms: int | None, num_warps: int | None, neighbours: str | None):
     if block_arms is None:
         return physics_step
     # interpret: default (off a GPU the kernel runs interpreted, for smoke tests)
-    return functools.partial(octopus_step, block_arms=block_arms, num_warps=num_warps)
+    return functools.partial(
+        octopus_step, block_arms=block_arms, num_warps=num_warps, neighbours=neighbours
+    )
 
 
-@functools.cache
-def _reference_step(batch: int, dtype: str) -> tuple[np.ndarray, np.ndarray]:
-    """One XLA control step of the benchmark's arms (the fused rows' check)."""
-    with _x64(dtype):
-        step = jax.jit(jax.vmap(physics_step, in_axes=(None, 0, 0, 0)))
-        out = step(OctopusArm().default_params, *_inputs(batch, dtype))
-        return tuple(np.asarray(a) for a in out)
+_REFERENCE: dict[tuple[int, str], tuple[np.ndarray, np.ndarray]] = {}
 
 
-def time_row(impl, batch, dtype, steps, repeats, block_arms=None, num_warps=None):
-    """One timed row (``impl`` "xla" or "fused").
+def time_row(impl, batch, dtype, steps, repeats, launch=(None, None, None)):
+    """One timed row (``impl`` "xla" or "fused"; ``launch``: the fused kernel's
+    ``(block_arms, num_warps, neighbours)``).
 
-    The fused rows unroll the scan of control steps: one kernel launch after
-    another, without the loop's per-iteration device-host synchronisation,
-    which would cost as much as the kernel. The XLA rows keep the loop (its own
-    substep loop synchronises 5 times per control step anyway, and unrolling
-    20 of them would multiply its compile time).
+    ``steps`` chained calls of the compiled one-step function, dispatched
+    asynchronously and synchronised once: the device time per control step
+    whenever a step takes longer than its dispatch (~10 µs).
     """
     with _x64(dtype):
         params = OctopusArm().default_params
         pos, vel, act = _inputs(batch, dtype)
-        step = _steppers(block_arms, num_warps)
-        unroll = steps if impl == "fused" else 1
-        rollout = _rollout(step, params, steps, unroll)
+        step = jax.jit(jax.vmap(_steppers(*launch), in_axes=(None, 0, 0, 0)))
         t0 = time.perf_counter()
-        compiled = rollout.lower(pos, vel, act).compile()
+        compiled = step.lower(params, pos, vel, act).compile()
         compile_s = time.perf_counter() - t0
-        jax.block_until_ready(compiled(pos, vel, act))  # warm-up
+        one = jax.block_until_ready(compiled(params, pos, vel, act))  # warm-up
         times = []
         for _ in range(repeats):
+            p, v = pos, vel
             t0 = time.perf_counter()
-            jax.block_until_ready(compiled(pos, vel, act))
+            for _ in range(steps):
+                p, v = compiled(params, p, v, act)
+            jax.block_until_ready((p, v))
             times.append(time.perf_counter() - t0)
+        block_arms, num_warps, neighbours = launch
         row = dict(
             impl=impl,
             dtype=dtype,
             batch=batch,
             steps=steps,
-            scan_unroll=unroll,
             block_arms=block_arms,
             num_warps=num_warps,
+            neighbours=neighbours,
             compile_s=round(compile_s, 2),
             us_per_step=min(times) / steps * 1e6,
         )
         row["steps_per_s"] = batch / (row["us_per_step"] * 1e-6)
-        if impl == "fused":
-            one = jax.jit(jax.vmap(step, in_axes=(None, 0, 0, 0)))(
-                params, pos, vel, act
-            )
-            ref = _reference_step(batch, dtype)
+        one = tuple(np.asarray(a) for a in one)
+        if impl == "xla":
+            _REFERENCE[batch, dtype] = one
+        elif (batch, dtype) in _REFERENCE:
+            # The first control step against XLA's from the same state.
             row["max_err_one_step"] = float(
                 max(
-                    np.abs(np.asarray(a) - b).max()
-                    for a, b in zip(one, ref, strict=True)
+                    np.abs(a - b).max()
+                    for a, b in zip(one, _REFERENCE[batch, dtype], strict=True)
                 )
             )
+        if impl == "fused":
             work = work_per_step(batch, jnp.dtype(dtype))
             seconds = row["us_per_step"] * 1e-6
             row["flops_per_s"] = work["flops"] / seconds
@@ -149,7 +131,7 @@ def time_row(impl, batch, dtype, steps, repeats, block_arms=None, num_warps=None
     return row
 
 
-def deviceless_row(target: str, batch: int, dtype: str) -> dict:
+def deviceless_row(target: str, batch: int, dtype: str, neighbours: str) -> dict:
     """Kernels of the fused control step compiled for ``target`` (no GPU)."""
     from jax.experimental import topologies
 
@@ -163,7 +145,9 @@ def deviceless_row(target: str, batch: int, dtype: str) -> dict:
     with _x64(dtype):
         # Concrete values only off the target device (nothing can run on it).
         params = OctopusArm().default_params
-        step = functools.partial(octopus_step, params, interpret=False)
+        step = functools.partial(
+            octopus_step, params, neighbours=neighbours, interpret=False
+        )
         shapes = [
             jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sharding)
             for a in _inputs(batch, dtype)
@@ -176,6 +160,7 @@ def deviceless_row(target: str, batch: int, dtype: str) -> dict:
         impl="fused",
         dtype=dtype,
         batch=batch,
+        neighbours=neighbours,
         target=pathlib.Path(target).name,
         compile_s=round(compile_s, 2),
         triton_kernels=len(
@@ -199,8 +184,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument(
         "--sweep",
-        default="1x2,1x8,8x4",
-        help="extra fused launch settings, block_arms x num_warps",
+        default="1x1,1x8,1x4:registers",
+        help="extra fused launch settings: block_arms x num_warps[:neighbours]",
     )
     parser.add_argument("--sweep-batches", type=int, nargs="*", default=[64, 4096])
     parser.add_argument("--deadline-s", type=float, default=270.0)
@@ -227,36 +212,33 @@ def main() -> None:
         if args.json:
             pathlib.Path(args.json).write_text(json.dumps(results, indent=1))
 
-    default = (1, 4)
-    sweep = [tuple(int(v) for v in s.split("x")) for s in args.sweep.split(",") if s]
+    def setting(text):  # "BxW" or "BxW:neighbours"
+        size, _, neighbours = text.partition(":")
+        block_arms, num_warps = (int(v) for v in size.split("x"))
+        return block_arms, num_warps, neighbours or "memory"
+
+    default = (1, 4, "memory")
+    sweep = [setting(s) for s in args.sweep.split(",") if s]
     for batch in args.batches:
         for dtype in args.dtypes:
             if args.deviceless:
-                record(deviceless_row(args.deviceless, batch, dtype))
+                for neighbours in NEIGHBOURS:
+                    record(deviceless_row(args.deviceless, batch, dtype, neighbours))
                 continue
             settings = [default] + (sweep if batch in args.sweep_batches else [])
-            jobs = [("xla", None, None)] + [("fused", b, w) for b, w in settings]
-            for impl, block_arms, num_warps in jobs:
+            jobs = [("xla", (None, None, None))] + [("fused", s) for s in settings]
+            for impl, launch in jobs:
                 if time.perf_counter() - start > args.deadline_s:
                     print(f"# deadline: skipped {impl} {dtype} batch {batch}")
                     continue
                 try:
-                    row = time_row(
-                        impl,
-                        batch,
-                        dtype,
-                        args.steps,
-                        args.repeats,
-                        block_arms,
-                        num_warps,
-                    )
+                    row = time_row(impl, batch, dtype, args.steps, args.repeats, launch)
                 except Exception as err:  # a launch setting may not compile
                     row = dict(
                         impl=impl,
                         dtype=dtype,
                         batch=batch,
-                        block_arms=block_arms,
-                        num_warps=num_warps,
+                        launch=launch,
                         error=str(err).splitlines()[0][:300],
                     )
                 record(row)

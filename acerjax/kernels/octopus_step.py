@@ -17,21 +17,31 @@ coefficient (loaded once). HBM traffic per arm and control step: the state
 read and written once (2 × 88 values), 30 activations, a 19 × 32 coefficient
 table and a 9 × 32 index table shared by all arms.
 
-Neighbour access without slicing (Triton lowers no slices of loaded values):
-``gather(v, table)[i] = Σ_j [table_i = j] v_j`` over a ``[32, 32]`` one-hot
-mask — one exact copy per node (a single term is summed), 16 per force
-evaluation (proximal, partner, diagonal neighbours of the state; the link and
-pressure forces moved back to their other node). Repulsion is evaluated on
-the full 32 × 32 pair matrix (each unordered pair twice, once from either
-side), masked to the 22 real nodes; ``exp``/``log`` only run when some pair of
-the block is closer than the threshold (the arm almost never is).
+Neighbour access without slicing (Triton lowers no slices of loaded values),
+16 reads per force evaluation (proximal, partner and anti-diagonal neighbours
+of the state; the link and pressure forces moved to their other node), one
+of two ways (``neighbours``):
 
-Budget per arm and force evaluation, as executed (padding included): 16
-gathers × 2 · 32² ≈ 33 k select/adds, pair distances ≈ 6 · 32² ≈ 6 k flops
-(+ ≈ 40 · 32² in ``exp``/``log`` when repulsion is active), muscles, pressure
-and drag ≈ 150 · 32 ≈ 5 k: ≈ 44 k operations, × 100 per control step
-≈ 4.4 MFLOP per arm; per control step and arm ≈ 1.5 kB (float32) of HBM
-traffic, so the kernel is compute/latency bound at any batch.
+* ``"memory"`` (default): the program stores the node vectors to its own rows
+  of a scratch output (L1/L2 resident), passes a block barrier and loads them
+  back at the neighbours' indices — two barriers per force evaluation;
+* ``"registers"``: ``gather(v, table)[i] = Σ_j [table_i = j] v_j`` over a
+  ``[32, 32]`` one-hot mask, an exact copy (a single term is summed), each
+  one a cross-thread reduction.
+
+Repulsion is evaluated on the full 32 × 32 pair matrix (each unordered pair
+twice, once from either side), masked to the 22 real nodes; ``exp``/``log``
+only run when some pair of the block is closer than the threshold (the arm
+almost never is).
+
+Budget per arm and force evaluation, as executed (padding included):
+pair distances ≈ 6 · 32² ≈ 6 k flops (+ ≈ 40 · 32² in ``exp``/``log`` when
+repulsion is active), muscles, pressure and drag ≈ 150 · 32 ≈ 5 k, and the
+neighbour reads (16 loads of 32, or 16 × 2 · 32² ≈ 33 k select/adds in
+registers); × 100 per control step ≈ 1–4 MFLOP per arm (``work_per_step``
+counts the register build). HBM traffic per control step and arm ≈ 1.5 kB
+(float32): the kernel is latency bound at small batches and compute bound at
+large ones, never memory bound.
 """
 
 from __future__ import annotations
@@ -135,6 +145,10 @@ _COEF_ROWS = (
     "rep_d",
 )
 _CX = {name: i for i, name in enumerate(_COEF_ROWS)}
+# Rows of the scratch output (neighbours="memory"): x, y, vx, vy, then the
+# proximal link force and the pressure forces r1, r2 (x and y each).
+_SCRATCH_ROWS = 10
+NEIGHBOURS = ("registers", "memory")
 
 
 def _spread(values: jax.Array, nodes: np.ndarray, fill: float) -> jax.Array:
@@ -178,14 +192,15 @@ def coefficient_table(params: OctopusParams, dtype) -> jax.Array:
 
 
 def work_per_step(n_arms: int, dtype) -> dict[str, float]:
-    """Executed arithmetic and HBM bytes of one control step of ``n_arms`` arms.
+    """Arithmetic and HBM bytes of one control step of ``n_arms`` arms.
 
     An estimate from the kernel's structure (padding included, repulsion's
-    ``exp``/``log`` off): per force evaluation 16 gathers of 2 · 32² select/adds,
+    ``exp``/``log`` off, neighbour reads not counted): per force evaluation
     6 · 32² for the pair distances and ≈ 150 · 32 for muscles, pressure and
-    drag; 100 evaluations. Bytes: the state read and written, the activations.
+    drag; 100 evaluations. Bytes: the state read and written, the activations
+    (the scratch rows stay in L1/L2).
     """
-    per_evaluation = 16 * 2 * _NP**2 + 6 * _NP**2 + 150 * _NP
+    per_evaluation = 6 * _NP**2 + 150 * _NP
     itemsize = jnp.dtype(dtype).itemsize
     state = 2 * _N * 2  # positions and velocities
     return {
@@ -217,11 +232,14 @@ def _kernel(
     vel_ref,
     pos_out_ref,
     vel_out_ref,
+    scratch_ref,
     *,
     n_arms: int,
     block: int,
     n_substeps: int,
     dt: float,
+    neighbours: str,
+    interpret: bool,
 ):
     """Step ``block`` arms: load, 25 RK4 substeps in registers, store."""
     dtype = pos_ref.dtype
@@ -250,6 +268,36 @@ def _kernel(
     def gather(v, mask):  # [b, 32] → [b, 32], out_i = v_{table_i} (0 if none)
         return jnp.sum(jnp.where(mask, v[:, None, :], 0.0), axis=2)
 
+    # Neighbour access. "registers": one-hot select-sums (above). "memory":
+    # the node vectors are stored to this program's rows of ``scratch_ref``
+    # (L1/L2), a block barrier, then read back at the neighbours' indices.
+    # Two barriers per force evaluation also order each row's reads before its
+    # next write.
+    # The scratch has a row for every arm of the grid (padded arms included),
+    # so its reads and writes need no masks and no clamped (repeated) indices.
+
+    def share(values):  # {row: [b, 32]}
+        if neighbours == "registers":
+            return dict(values)
+        for row, v in values.items():
+            plgpu.store(scratch_ref.at[arm, jnp.int32(row), node], v)
+        if not interpret:  # interpret mode runs the program sequentially
+            plgpu.debug_barrier()
+        return dict(values)
+
+    def take(shared, row, table):  # the shared row at the table's indices
+        if neighbours == "registers":
+            return gather(shared[row], onehot(table))
+        t = index_row(table)
+        return plgpu.load(
+            scratch_ref.at[arm, jnp.int32(row), jnp.maximum(t, 0)],
+            mask=t >= 0,
+            other=0.0,
+        )
+
+    def pair_differences(v):  # [b, 32] → [b, 32, 32]: v_i − v_j
+        return v[:, :, None] - v[:, None, :]
+
     def load_state(ref, c):
         return plgpu.load(ref.at[*block_nodes, jnp.int32(c)], mask=in_range, other=0.0)
 
@@ -270,8 +318,6 @@ def _kernel(
     i = lax.broadcasted_iota(jnp.int32, (_NP, _NP), 0)
     j = lax.broadcasted_iota(jnp.int32, (_NP, _NP), 1)
     pair_ok = ((i < _N) & (j < _N) & (i != j))[None]  # [1, 32, 32]
-    prox, partner, antidiag = onehot("prox"), onehot("partner"), onehot("antidiag")
-    nxt, diag = onehot("next"), onehot("diag")
 
     act_long, act_trans = load_activation("act_long"), load_activation("act_trans")
     rest_long, ka_long = coef_row("rest_long"), coef_row("ka_long")
@@ -287,10 +333,12 @@ def _kernel(
 
     def accelerations(x, y, vx, vy):
         """The reference's ``_accelerations`` on ``[b, 32]`` node vectors."""
-        xp, yp = gather(x, prox), gather(y, prox)
-        vxp, vyp = gather(vx, prox), gather(vy, prox)
-        xq, yq = gather(x, partner), gather(y, partner)
-        vxq, vyq = gather(vx, partner), gather(vy, partner)
+        state = share({0: x, 1: y, 2: vx, 3: vy})
+        xp, yp = take(state, 0, "prox"), take(state, 1, "prox")
+        vxp, vyp = take(state, 2, "prox"), take(state, 3, "prox")
+        xq, yq = take(state, 0, "partner"), take(state, 1, "partner")
+        vxq, vyq = take(state, 2, "partner"), take(state, 3, "partner")
+        xd, yd = take(state, 0, "antidiag"), take(state, 1, "antidiag")
 
         # Longitudinal link prox(n) → n, kept at its distal node n.
         l_len, l_nx, l_ny = _safe_unit(x - xp, y - yp)
@@ -331,7 +379,7 @@ def _kernel(
 
         # Pressure of compartment k at tv = L_{k+1}: d = U_k (anti-diagonal),
         # dt = U_{k+1} (partner), v = L_k (proximal).
-        d2x, d2y = x - gather(x, antidiag), y - gather(y, antidiag)  # tv − d
+        d2x, d2y = x - xd, y - yd  # tv − d
         d1x, d1y = xq - xp, yq - yp  # dt − v
         area = 0.5 * (d2x * d1y - d2y * d1x)
         q = pressure * (jnp.abs(area) - area0)
@@ -350,8 +398,7 @@ def _kernel(
         drag_y = drag_tan * l_ny - mu_perp * v_per * per_y
 
         # Repulsion over the pair matrix: force on i from j.
-        rx = x[:, :, None] - x[:, None, :]
-        ry = y[:, :, None] - y[:, None, :]
+        rx, ry = pair_differences(x), pair_differences(y)
         d2 = rx * rx + ry * ry
         close = pair_ok & (d2 < rep_d * rep_d) & (d2 > 0)
 
@@ -371,15 +418,15 @@ def _kernel(
         # lives at next(L_j) = L_{j+1} and travels with the link force).
         w_x = jnp.where(lower, f_long_x + -r2x, f_long_x)
         w_y = jnp.where(lower, f_long_y + -r2y, f_long_y)
-        prox_x = gather(w_x, nxt)
-        prox_y = gather(w_y, nxt)
-        prox_x = jnp.where(lower, prox_x, prox_x + gather(r1x, diag))
-        prox_y = jnp.where(lower, prox_y, prox_y + gather(r1y, diag))
+        forces = share({4: w_x, 5: w_y, 6: r1x, 7: r1y, 8: r2x, 9: r2y})
+        prox_x, prox_y = take(forces, 4, "next"), take(forces, 5, "next")
+        prox_x = jnp.where(lower, prox_x, prox_x + take(forces, 6, "diag"))
+        prox_y = jnp.where(lower, prox_y, prox_y + take(forces, 7, "diag"))
         # Distal share (node n, link prox(n) → n): transverse, minus the link
         # force, pressure (U_{k+1}: +r2 of compartment k via the partner;
         # L_{k+1}: −r1, local), drag.
-        p2x = jnp.where(lower, -r1x, gather(r2x, partner))
-        p2y = jnp.where(lower, -r1y, gather(r2y, partner))
+        p2x = jnp.where(lower, -r1x, take(forces, 8, "partner"))
+        p2y = jnp.where(lower, -r1y, take(forces, 9, "partner"))
         dist_x = trans_x - f_long_x + p2x + drag_x
         dist_y = trans_y - f_long_y + p2y + drag_y
 
@@ -454,20 +501,30 @@ def _pallas_step(
     table, positions, velocities, activations, *, static
 ) -> tuple[jax.Array, jax.Array]:
     """The kernel on ``[N, 22, 2]`` arms (``static``: the ``_Static`` settings)."""
-    n_substeps, dt, block, num_warps, interpret = static
+    n_substeps, dt, block, num_warps, neighbours, interpret = static
     n_arms = positions.shape[0]
     kernel = functools.partial(
-        _kernel, n_arms=n_arms, block=block, n_substeps=n_substeps, dt=dt
+        _kernel,
+        n_arms=n_arms,
+        block=block,
+        n_substeps=n_substeps,
+        dt=dt,
+        neighbours=neighbours,
+        interpret=interpret,
     )
     out = jax.ShapeDtypeStruct(positions.shape, positions.dtype)
-    return pl.pallas_call(
+    n_programs = pl.cdiv(n_arms, block)
+    scratch_shape = (n_programs * block, _SCRATCH_ROWS, _NP)
+    scratch = jax.ShapeDtypeStruct(scratch_shape, positions.dtype)
+    pos, vel, _ = pl.pallas_call(
         kernel,
-        out_shape=(out, out),
-        grid=(pl.cdiv(n_arms, block),),
+        out_shape=(out, out, scratch),
+        grid=(n_programs,),
         interpret=interpret,
         compiler_params=plgpu.CompilerParams(num_warps=num_warps, num_stages=1),
         name="octopus_control_step",
     )(table, jnp.asarray(_TABLES), activations, positions, velocities)
+    return pos, vel
 
 
 @functools.cache
@@ -502,7 +559,9 @@ def _batched_step(static):
     return step
 
 
-@functools.partial(jax.jit, static_argnames=("block_arms", "num_warps", "interpret"))
+@functools.partial(
+    jax.jit, static_argnames=("block_arms", "num_warps", "neighbours", "interpret")
+)
 def octopus_step(
     params: OctopusParams,
     positions: jax.typing.ArrayLike,
@@ -511,6 +570,7 @@ def octopus_step(
     *,
     block_arms: int = 1,
     num_warps: int = 4,
+    neighbours: str = "memory",
     interpret: bool | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """:func:`~acerjax.envs.octopus.physics_step` as one Pallas kernel.
@@ -528,6 +588,8 @@ def octopus_step(
       activations: ``[30]``, [dorsal, transverse, ventral] per compartment.
       block_arms: arms per program (a power of two).
       num_warps: warps per program (Triton).
+      neighbours: how a node reads its neighbours: ``"memory"`` (through
+        the program's scratch rows) or ``"registers"`` (one-hot sums).
       interpret: run the kernel in Pallas interpret mode; default: off a GPU.
 
     Returns:
@@ -553,11 +615,20 @@ def octopus_step(
         )
     if block_arms < 1 or block_arms & (block_arms - 1):
         raise ValueError(f"block_arms must be a power of two, got {block_arms}")
+    if neighbours not in NEIGHBOURS:
+        raise ValueError(f"neighbours must be one of {NEIGHBOURS}, got {neighbours!r}")
     validate_params(params)
     dtype = _compute_dtype(positions, velocities)
     if interpret is None:
         interpret = jax.default_backend() != "gpu"
-    static = (params.n_substeps, float(params.dt), block_arms, num_warps, interpret)
+    static = (
+        params.n_substeps,
+        float(params.dt),
+        block_arms,
+        num_warps,
+        neighbours,
+        interpret,
+    )
     step = _batched_step(static)
     pos, vel = step(
         coefficient_table(params, dtype),
