@@ -1,0 +1,255 @@
+"""The learner's replay loop through the fused kernel: layouts in and out.
+
+:func:`fused_replay_loop` is the drop-in for the learner's replay loop over
+a batch of learners (``jax.vmap(Learner.replay_loop)``): it draws (i, K) of
+every replay step from the same bits and with the same functions as the
+reference replay step (``offset_from_bits``, ``truncation_from_bits``),
+packs the learners' :class:`~acerjax.acer.AgentState` into the kernel's
+padded tiles (:class:`~acerjax.kernels.replay.FusedState`), runs
+:func:`~acerjax.kernels.replay.fused_replay` and unpacks the result.
+
+The learner's database is handed over as it is (``[L, N, D]``); only the
+parameters and fixed-point states are re-laid out (padded to powers of two:
+zeros that stay zero).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from acerjax.acer.config import AcerHParams, FixedPointSettings
+from acerjax.acer.estimators import truncation_from_bits
+from acerjax.acer.networks import AcerNetworks
+from acerjax.acer.policies import Policy, SoftmaxPolicy
+from acerjax.acer.replay import ReplayBuffer, offset_from_bits
+from acerjax.acer.replay_step import AgentState
+from acerjax.kernels import replay_math as rm
+from acerjax.kernels.replay import (
+    HYPER_FIELDS,
+    NUM_HYPER_SLOTS,
+    NUM_SCALAR_SLOTS,
+    FusedReplaySpec,
+    FusedState,
+    fused_replay,
+)
+from acerjax.optim.fixed_point import FixedPointHyperParams, FixedPointState
+
+_INT_SCALARS = ("count", "num_periods", "num_halvings")
+
+
+def make_spec(
+    networks: AcerNetworks,
+    policy: Policy,
+    *,
+    k_max: int,
+    capacity: int,
+    num_steps: int,
+    settings: FixedPointSettings = FixedPointSettings(),
+    block_rows: int = 8,
+    num_warps: int = 4,
+) -> FusedReplaySpec:
+    """The kernel's static spec for a learner's networks, policy and sizes."""
+    return FusedReplaySpec(
+        observation_size=networks.observation_size,
+        action_size=policy.output_size,
+        discrete=isinstance(policy, SoftmaxPolicy),
+        actor_hidden=networks.actor.hidden,
+        critic_hidden=networks.critic.hidden,
+        activation=networks.actor.activation,
+        k_max=k_max,
+        capacity=capacity,
+        num_steps=num_steps,
+        block_rows=block_rows,
+        scaling=settings.scaling,
+        hbar_floor=settings.hbar_floor,
+        increment=settings.increment,
+        num_warps=num_warps,
+    )
+
+
+def _pad(x: jax.Array, shape: tuple[int, ...]) -> jax.Array:
+    return jnp.pad(x, [(0, s - n) for s, n in zip(shape, x.shape, strict=True)])
+
+
+def pack_params(tree: Any, shapes: rm.Perceptron, critic: bool) -> rm.Perceptron:
+    """A flax perceptron tree (or a sum with its structure) → padded tiles."""
+    hidden, output = tree["params"]["hidden"], tree["params"]["output"]
+    w2 = output["kernel"].T if critic else output["kernel"]  # critic: a row
+    leaves = (hidden["kernel"], hidden["bias"][None], w2, output["bias"][None])
+    return rm.Perceptron(
+        *(_pad(jnp.asarray(x, jnp.float32), s) for x, s in zip(leaves, shapes, strict=True))
+    )
+
+
+def unpack_params(tiles: rm.Perceptron, like: Any, critic: bool) -> Any:
+    """Padded tiles → the flax tree ``like`` (shapes and dtypes from it)."""
+    hidden, output = like["params"]["hidden"], like["params"]["output"]
+    o, h = hidden["kernel"].shape
+    a = output["bias"].shape[0]
+    w2 = tiles.w2[:1, :h].T if critic else tiles.w2[:h, :a]
+    new = {
+        "hidden": {"kernel": tiles.w1[:o, :h], "bias": tiles.b1[0, :h]},
+        "output": {"kernel": w2, "bias": tiles.b2[0, :a]},
+    }
+    return jax.tree.map(lambda n, old: n.astype(old.dtype), {"params": new}, like)
+
+
+def _flat(networks: AcerNetworks, actor: bool):
+    """(to_tree, from_tree) for one network's parameter layout."""
+    if not networks.flat_params:
+        return (lambda x: x), (lambda t, like: t)
+    to_tree = networks.actor_tree if actor else networks.critic_tree
+    return to_tree, (lambda t, like: jnp.concatenate([jnp.ravel(x) for x in jax.tree.leaves(t)]).astype(like.dtype))
+
+
+def pack_agent(spec: FusedReplaySpec, networks: AcerNetworks, agent: AgentState):
+    """One learner's :class:`AgentState` (fixed-point rule) → unbatched FusedState."""
+    shapes = spec.tile_shapes()
+    nets = []
+    scalars = []
+    for n, (params, opt) in enumerate(
+        ((agent.actor_params, agent.actor_opt), (agent.critic_params, agent.critic_opt))
+    ):
+        to_tree, _ = _flat(networks, actor=n == 0)
+        points = [
+            pack_params(to_tree(x), shapes[n], critic=n == 1)
+            for x in (params, opt.anchor, opt.grad_sum, opt.anchor_grad_sum)
+        ]
+        nets.append(rm.Perceptron(*(jnp.stack(leaves) for leaves in zip(*points, strict=True))))
+        values = [
+            jnp.asarray(getattr(opt, f), jnp.float32) for f in rm.FixedPointScalars._fields
+        ]
+        values += [jnp.float32(0.0)] * (NUM_SCALAR_SLOTS - len(values))
+        scalars.append(jnp.stack(values))
+    return FusedState(actor=nets[0], critic=nets[1], scalars=jnp.stack(scalars))
+
+
+def unpack_agent(
+    spec: FusedReplaySpec, networks: AcerNetworks, fused: FusedState, like: AgentState
+) -> AgentState:
+    """Unbatched FusedState → :class:`AgentState` with ``like``'s structure."""
+    del spec
+    out = []
+    for n, (params, opt, tiles) in enumerate(
+        (
+            (like.actor_params, like.actor_opt, fused.actor),
+            (like.critic_params, like.critic_opt, fused.critic),
+        )
+    ):
+        to_tree, from_tree = _flat(networks, actor=n == 0)
+        template = to_tree(params)
+
+        def point(i, like_leaf, tiles=tiles, template=template, from_tree=from_tree):
+            tree = unpack_params(rm.Perceptron(*(x[i] for x in tiles)), template, n == 1)
+            return from_tree(tree, like_leaf)
+
+        fields = {
+            f: (
+                jnp.asarray(fused.scalars[n, k]).astype(
+                    jnp.int32 if f in _INT_SCALARS else jnp.float32
+                )
+            )
+            for k, f in enumerate(rm.FixedPointScalars._fields)
+        }
+        new_opt = FixedPointState(
+            anchor=point(1, opt.anchor),
+            grad_sum=point(2, opt.grad_sum),
+            anchor_grad_sum=point(3, opt.anchor_grad_sum),
+            **fields,
+        )
+        out.append((point(0, params), new_opt))
+    return AgentState(out[0][0], out[1][0], out[0][1], out[1][1])
+
+
+def fixed_point_hyperparams(
+    hparams: AcerHParams, settings: FixedPointSettings
+) -> tuple[FixedPointHyperParams, FixedPointHyperParams]:
+    """The actor's and the critic's fixed-point leaves, as the step rule builds them."""
+    common = dict(
+        alpha1=hparams.fp_alpha1,
+        alpha2=hparams.fp_alpha2,
+        initial_step_size=hparams.fp_initial_step_size,
+        k0=settings.k0,
+        kappa0=hparams.fp_kappa0,
+        n_min=settings.n_min,
+    )
+    return (
+        FixedPointHyperParams(alpha0=hparams.fp_alpha0_actor, **common),
+        FixedPointHyperParams(alpha0=hparams.fp_alpha0_critic, **common),
+    )
+
+
+def hyper_vector(
+    hparams: AcerHParams,
+    actor_fp: FixedPointHyperParams,
+    critic_fp: FixedPointHyperParams,
+) -> jax.Array:
+    """One learner's numeric leaves in :data:`HYPER_FIELDS` order, ``[32]`` f32."""
+    values = {name: getattr(hparams, name) for name in HYPER_FIELDS[:10]}
+    for net, fp in (("actor", actor_fp), ("critic", critic_fp)):
+        for field in rm.FixedPointLeaves._fields:
+            values[f"{net}_{field}"] = getattr(fp, field)
+    column = [jnp.asarray(values[name], jnp.float32) for name in HYPER_FIELDS]
+    column += [jnp.float32(0.0)] * (NUM_HYPER_SLOTS - len(column))
+    return jnp.stack(column)
+
+
+def replay_draws(
+    buffer: ReplayBuffer, bits: jax.Array, rho: jax.Array, k_max: int
+) -> tuple[jax.Array, jax.Array]:
+    """``(offsets [S], truncations [S])`` from ``bits [S, 2]``, as the reference draws."""
+    offsets = jax.vmap(lambda b: offset_from_bits(buffer, b))(bits[:, 0])
+    truncations = jax.vmap(lambda b: truncation_from_bits(b, rho, k_max))(bits[:, 1])
+    return offsets, truncations
+
+
+def fused_replay_loop(
+    spec: FusedReplaySpec,
+    networks: AcerNetworks,
+    agents: AgentState,
+    buffers: ReplayBuffer,
+    bits: jax.Array,
+    num_replays: jax.Array,
+    hparams: AcerHParams,
+    settings: FixedPointSettings,
+    *,
+    interpret: bool = False,
+) -> tuple[AgentState, jax.Array]:
+    """ν replay steps of every learner, as ``vmap(Learner.replay_loop)``, fused.
+
+    Args:
+      spec: from :func:`make_spec`.
+      networks: the learner's networks (tree or flat parameters).
+      agents: ``[L]``-batched :class:`AgentState` of the fixed-point rule.
+      buffers: ``[L]``-batched databases.
+      bits: ``[L, S, 2]`` uint32, ``acerjax.acer.replay_bits(key, S)`` per
+        learner.
+      num_replays: ``[L]`` int32, ν (replay step j runs iff j < ν; 0 for a
+        frozen learner).
+      hparams: ``[L]``-batched canonical :class:`AcerHParams`.
+      settings: the static fixed-point options.
+      interpret: Pallas interpret mode (off a GPU).
+
+    Returns:
+      ``(agents, ok [L])``; ``ok`` is the learner's fault test of the new
+      parameters and step-rule states (``all_finite`` and ``state_ok``).
+    """
+    fps = jax.vmap(lambda h: fixed_point_hyperparams(h, settings))(hparams)
+    hyper = jax.vmap(hyper_vector)(hparams, *fps)
+    offsets, truncations = jax.vmap(
+        lambda b, x, rho: replay_draws(b, x, rho, spec.k_max)
+    )(buffers, bits, hparams.rho)
+    oldest = (buffers.position - buffers.size) % buffers.data.shape[-2]
+    num_replays = jnp.minimum(num_replays, bits.shape[1])  # j < S always
+    meta = jnp.stack(
+        [oldest, buffers.size, num_replays, jnp.zeros_like(oldest)], axis=-1
+    ).astype(jnp.int32)
+    fused = jax.vmap(lambda a: pack_agent(spec, networks, a))(agents)
+    fused, ok = fused_replay(
+        spec, fused, buffers.data, meta, offsets, truncations, hyper, interpret=interpret
+    )
+    new_agents = jax.vmap(lambda f, a: unpack_agent(spec, networks, f, a))(fused, agents)
+    return new_agents, ok

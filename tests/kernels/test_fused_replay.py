@@ -1,0 +1,265 @@
+"""The fused replay kernel (interpret mode) against the XLA replay loop.
+
+The reference is the learner's replay loop: a ``lax.scan`` of
+``acerjax.acer.make_replay_step`` (``gradient_from="sample"``) over the
+drawn replay steps, replay step j active iff j < ν, vmapped over learners.
+Both paths get the same agents, databases and random bits; the kernel draws
+(i, K) from the bits outside, with the reference's functions.
+
+Tolerance: float32 round-off. The kernel sums in another order (blocked
+prefix sums, padded tiles, per-tile reductions), so each replay step
+differs from the reference by a few ulps; the differences grow through the
+fixed-point method's divisions over the steps of a run. Observed on the
+CPU: ≤ 3e-6 absolute on parameters of size ≈ 1 after 6 steps.
+"""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from acerjax.acer import (
+    AcerHParams,
+    FixedPointSettings,
+    ReplayStepSpec,
+    Transition,
+    TransitionLayout,
+    agent_init,
+    all_finite,
+    buffer_add,
+    buffer_init,
+    canonicalize_hparams,
+    make_acer_networks,
+    make_optimizers,
+    make_policy,
+    make_replay_step,
+    replay_bits,
+)
+from acerjax.acer.step_rules import FixedPointRule
+from acerjax.envs.base import BoxActions, DiscreteActions
+from acerjax.kernels.replay_layout import fused_replay_loop, make_spec
+
+OBS, CAPACITY, K_MAX, STEPS = 3, 16, 5, 6
+SETTINGS = FixedPointSettings()
+ATOL, RTOL = 1e-5, 1e-5
+
+
+def _problem(discrete: bool, flat: bool):
+    space = DiscreteActions(3) if discrete else BoxActions(2, -1.0, 1.0)
+    policy = make_policy(space)
+    nets = make_acer_networks(
+        OBS, policy.output_size, actor_hidden=6, critic_hidden=7, flat_params=flat
+    )
+    return policy, nets
+
+
+def _hparams(discrete: bool):
+    """Three learners: fixed point, constant, fixed point with long windows."""
+    base = jax.tree.map(lambda x: jnp.full(3, x, jnp.float32), AcerHParams())
+    return canonicalize_hparams(
+        base.replace(
+            gamma=jnp.array([0.9, 0.95, 0.99]),
+            alpha=jnp.array([0.8, 0.9, 0.97]),
+            rho=jnp.array([0.5, 0.6, 0.2]),
+            b=jnp.array([2.0, 1.5, 3.0]),
+            use_fixed_point=jnp.array([True, False, True]),
+            actor_step_size=jnp.array([1e-2, 3e-2, 1e-2]),
+            critic_step_size=jnp.array([2e-2, 5e-2, 1e-2]),
+            fp_initial_step_size=jnp.array([0.1, 0.1, 0.05]),
+            temperature=jnp.full(3, 2.0),
+            sigma=jnp.full(3, 0.7),
+            # A tight bound so the penalty's gradient is exercised.
+            penalty_coef=jnp.full(3, 0.5),
+            penalty_bound=jnp.full(3, 0.3 if discrete else 0.2),
+        )
+    )
+
+
+def _buffer(discrete: bool, count: int, seed: int):
+    """A database of ``count`` random tuples with terminations and cuts."""
+    rng = np.random.default_rng(seed)
+    layout = TransitionLayout(OBS, () if discrete else (2,), discrete)
+    buf = buffer_init(CAPACITY, layout)
+    for _ in range(count):
+        terminated = rng.random() < 0.1
+        action = rng.integers(0, 3) if discrete else rng.normal(size=2)
+        t = Transition(
+            obs=jnp.asarray(rng.normal(size=OBS), jnp.float32),
+            action=jnp.asarray(action, jnp.int32 if discrete else jnp.float32),
+            log_prob=jnp.float32(rng.normal() - 1.0),
+            reward=jnp.float32(rng.normal()),
+            next_obs=jnp.asarray(rng.normal(size=OBS), jnp.float32),
+            terminated=jnp.bool_(terminated),
+            truncated=jnp.bool_(not terminated and rng.random() < 0.1),
+        )
+        buf = _add(buf, t)
+    return buf
+
+
+@jax.jit
+def _add(buf, t):
+    return buffer_add(buf, t)
+
+
+def _buffers(discrete: bool):
+    # Wrapped around, exactly full, and a few tuples (windows hit the newest).
+    bufs = [_buffer(discrete, n, s) for n, s in ((23, 0), (16, 1), (4, 2))]
+    return jax.tree.map(lambda *x: jnp.stack(x), *bufs)
+
+
+def _agents(nets, hp):
+    """Random θ, ν with non-zero output layers; fixed-point states at them."""
+
+    def one(key, h):
+        agent = agent_init(nets, key, h, SETTINGS)
+        k_a, k_c = jax.random.split(jax.random.fold_in(key, 1))
+        actor = jax.tree.map(
+            lambda x: x + 0.5 * jax.random.normal(k_a, x.shape), agent.actor_params
+        )
+        critic = jax.tree.map(
+            lambda x: x + 0.5 * jax.random.normal(k_c, x.shape), agent.critic_params
+        )
+        actor_tx, critic_tx = make_optimizers(h, SETTINGS)
+        return agent.replace(
+            actor_params=actor,
+            critic_params=critic,
+            actor_opt=actor_tx.init(actor),
+            critic_opt=critic_tx.init(critic),
+        )
+
+    keys = jax.random.split(jax.random.key(3), 3)
+    return jax.vmap(one)(keys, hp)
+
+
+@functools.cache
+def _reference(discrete: bool, flat: bool):
+    policy, nets = _problem(discrete, flat)
+    step = make_replay_step(
+        ReplayStepSpec(
+            networks=nets,
+            policy=policy,
+            k_max=K_MAX,
+            fixed_point=SETTINGS,
+            gradient_from="sample",
+            step_rule=FixedPointRule(),
+        )
+    )
+
+    def loop(agent, buffer, bits, num_replays, hp):
+        def body(agent, xs):
+            j, b = xs
+            agent, _ = step(agent, buffer, b, j < num_replays, hp)
+            return agent, None
+
+        agent, _ = jax.lax.scan(body, agent, (jnp.arange(bits.shape[0]), bits))
+        return agent
+
+    return jax.jit(jax.vmap(loop))
+
+
+@functools.cache
+def _fused(discrete: bool, flat: bool, block_rows: int = 4):
+    policy, nets = _problem(discrete, flat)
+    spec = make_spec(
+        nets,
+        policy,
+        k_max=K_MAX,
+        capacity=CAPACITY,
+        num_steps=STEPS,
+        settings=SETTINGS,
+        block_rows=block_rows,
+    )
+
+    def run(agents, buffers, bits, num_replays, hp):
+        return fused_replay_loop(
+            spec, nets, agents, buffers, bits, num_replays, hp, SETTINGS, interpret=True
+        )
+
+    return jax.jit(run)
+
+
+def _inputs(discrete: bool, flat: bool, seed: int = 0):
+    _, nets = _problem(discrete, flat)
+    hp = _hparams(discrete)
+    agents = _agents(nets, hp)
+    buffers = _buffers(discrete)
+    keys = jax.random.split(jax.random.key(seed), 3)
+    bits = jax.vmap(lambda k: replay_bits(k, STEPS))(keys)
+    return agents, buffers, bits, hp
+
+
+def _assert_close(actual, expected):
+    assert jax.tree.structure(actual) == jax.tree.structure(expected)
+    for a, e in zip(jax.tree.leaves(actual), jax.tree.leaves(expected), strict=True):
+        assert a.dtype == e.dtype and a.shape == e.shape
+        if jnp.issubdtype(e.dtype, jnp.integer):
+            np.testing.assert_array_equal(a, e)
+        else:
+            np.testing.assert_allclose(a, e, rtol=RTOL, atol=ATOL)
+
+
+@pytest.mark.parametrize(
+    "discrete, flat", [(True, True), (False, True), (True, False)]
+)
+def test_one_replay_step_equals_the_reference(discrete, flat):
+    agents, buffers, bits, hp = _inputs(discrete, flat)
+    num = jnp.array([1, 1, 1], jnp.int32)
+    expected = _reference(discrete, flat)(agents, buffers, bits, num, hp)
+    actual, ok = _fused(discrete, flat)(agents, buffers, bits, num, hp)
+    _assert_close(actual, expected)
+    assert ok.tolist() == [True, True, True]
+    # The step changed every learner (the comparison is not of inputs).
+    moved = jax.vmap(lambda a, b: jnp.any(a != b))(
+        expected.critic_params, agents.critic_params
+    )
+    assert bool(jnp.all(moved))
+
+
+@pytest.mark.parametrize("discrete", [True, False])
+def test_replay_loop_equals_the_reference(discrete):
+    """ν replay steps per learner (ν differs by learner) in one launch."""
+    agents, buffers, bits, hp = _inputs(discrete, True, seed=1)
+    num = jnp.array([STEPS, 3, 0], jnp.int32)
+    expected = _reference(discrete, True)(agents, buffers, bits, num, hp)
+    actual, ok = _fused(discrete, True)(agents, buffers, bits, num, hp)
+    _assert_close(actual, expected)
+    assert ok.tolist() == [True, True, True]
+    # Learner 2 ran no replay step: bit-identical.
+    for a, e in zip(jax.tree.leaves(actual), jax.tree.leaves(agents), strict=True):
+        np.testing.assert_array_equal(a[2], e[2])
+    # Fixed-point learner 0 accumulated a period (the state is exercised).
+    assert int(expected.actor_opt.count[0]) + int(
+        expected.actor_opt.num_halvings[0]
+    ) > 0
+
+
+def test_block_size_does_not_change_the_result():
+    """Windows spanning several blocks (R=2) give R=8's numbers."""
+    agents, buffers, bits, hp = _inputs(True, True, seed=2)
+    num = jnp.array([STEPS, STEPS, STEPS], jnp.int32)
+    small, _ = _fused(True, True, 2)(agents, buffers, bits, num, hp)
+    large, _ = _fused(True, True, 8)(agents, buffers, bits, num, hp)
+    _assert_close(small, large)
+
+
+def test_non_finite_learner_is_flagged_alone():
+    agents, buffers, bits, hp = _inputs(True, True, seed=3)
+    poisoned = agents.critic_params.at[1, 0].set(jnp.nan)
+    agents = agents.replace(critic_params=poisoned)
+    num = jnp.array([2, 2, 2], jnp.int32)
+    expected = _reference(True, True)(agents, buffers, bits, num, hp)
+    actual, ok = _fused(True, True)(agents, buffers, bits, num, hp)
+    reference_ok = jax.vmap(
+        lambda a: all_finite((a.actor_params, a.critic_params))
+        & FixedPointRule().state_ok(a.actor_opt)
+        & FixedPointRule().state_ok(a.critic_opt)
+    )(expected)
+    assert reference_ok.tolist() == [True, False, True]
+    assert ok.tolist() == reference_ok.tolist()
+    healthy = jnp.array([0, 2])
+    _assert_close(
+        jax.tree.map(lambda x: x[healthy], actual),
+        jax.tree.map(lambda x: x[healthy], expected),
+    )
