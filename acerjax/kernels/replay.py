@@ -349,7 +349,7 @@ def _kernel(spec: FusedReplaySpec, *refs):
         if spec.discrete:
             _, probs = rm.softmax_log_prob(mu, blk.action, out_mask, temperature)
             chosen = out_cols.astype(jnp.float32) == blk.action[:, None]
-            d_log = (jnp.where(chosen, 1.0, 0.0) - probs) / temperature
+            d_log = (rm.indicator(chosen) - probs) / temperature
         else:
             d_log = (blk.action - mu) / sigma / sigma
         d_mu = -z * d_log + rm.penalty_slope(mu, pen_coef, pen_bound)
@@ -413,7 +413,7 @@ def _kernel(spec: FusedReplaySpec, *refs):
         for f in range(NUM_SCALAR_SLOTS):
             value = net.scalars[f] if f < len(net.scalars) else scalars_in[n, f]
             scalars_out[n, f] = value
-    ok_out[0] = jnp.where(rm.net_ok(actor) & rm.net_ok(critic), 1.0, 0.0)
+    ok_out[0] = rm.indicator(rm.net_ok(actor) & rm.net_ok(critic))
 
 
 def _learner_spec(shape) -> pl.BlockSpec:

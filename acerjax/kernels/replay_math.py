@@ -107,6 +107,15 @@ def dot_nt(a: jax.Array, b: jax.Array) -> jax.Array:
     )
 
 
+def indicator(condition: jax.Array) -> jax.Array:
+    """1.0 where ``condition`` holds, else 0.0 (float32).
+
+    A cast, not ``jnp.where(c, 1.0, 0.0)``: Triton's lowering of a select
+    between two weakly typed constants yields a boolean (jax 0.10.2).
+    """
+    return condition.astype(jnp.float32)
+
+
 def is_finite(x: jax.Array) -> jax.Array:
     """``|x| < inf`` (False for ±inf and NaN)."""
     return jnp.abs(x) < _INF
@@ -200,7 +209,7 @@ def window_mask(ended, k, truncation, seen_end, strict_lower):
     reference's k ≤ first ended index), carried across blocks by ``seen_end``
     (float 0/1).
     """
-    ended_f = jnp.where(ended, 1.0, 0.0)
+    ended_f = indicator(ended)
     before = jnp.sum(jnp.where(strict_lower, ended_f[None, :], 0.0), axis=1)
     include = (k <= truncation) & (before + seen_end == 0.0)
     return include, jnp.maximum(seen_end, jnp.max(ended_f))
@@ -258,7 +267,7 @@ def fixed_point_update(
 
     finite = is_finite(gs_sq) & is_finite(gs_cross)
     sq_sum = s.sq_norm_sum + jnp.where(finite, gs_sq, 0.0)
-    sq_weight = s.sq_norm_weight + jnp.where(finite, 1.0, 0.0)
+    sq_weight = s.sq_norm_weight + indicator(finite)
     cross_sum = s.cross_sum + jnp.where(finite, gs_cross, 0.0)
     cross_weight = s.cross_weight + jnp.where(finite, s.count, 0.0)
     peak = jnp.maximum(s.peak_anchor_sq_norm, s_sq)
@@ -298,7 +307,7 @@ def fixed_point_update(
     def keep(x):
         return jnp.where(advance, hp.alpha2 * x, x)
 
-    num_periods = s.num_periods + jnp.where(advance, 1.0, 0.0)
+    num_periods = s.num_periods + indicator(advance)
     move = advance & (num_periods > hp.k0)
     anchor = _map(
         lambda a, g: jnp.where(move, a - beta_old * g, a), net.anchor, grad_sum
@@ -316,7 +325,7 @@ def fixed_point_update(
         prev_period_length=jnp.where(advance, count, s.prev_period_length),
         num_periods=num_periods,
         scale=jnp.where(advance, new_hbar, s.scale),
-        num_halvings=s.num_halvings + jnp.where(halve, 1.0, 0.0),
+        num_halvings=s.num_halvings + indicator(halve),
         scale_ratio=jnp.where(
             advance, s_scaled / jnp.maximum(new_hbar, _TINY), s.scale_ratio
         ),
@@ -367,12 +376,12 @@ def net_ok(net: NetState) -> jax.Array:
     """
     finite = _tree_sum(lambda a, b: a * 0.0 + b * 0.0, net.params, net.anchor)
     nan = _tree_sum(
-        lambda a, b: jnp.where(a != a, 1.0, 0.0) + jnp.where(b != b, 1.0, 0.0),
+        lambda a, b: indicator(a != a) + indicator(b != b),
         net.grad_sum,
         net.anchor_grad_sum,
     )
     s = net.scalars
     scalars_nan = jnp.float32(0.0)
     for x in s:
-        scalars_nan = scalars_nan + jnp.where(x != x, 1.0, 0.0)
+        scalars_nan = scalars_nan + indicator(x != x)
     return is_finite(finite) & is_finite(s.step_size) & (nan + scalars_nan == 0.0)

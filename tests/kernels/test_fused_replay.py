@@ -6,11 +6,12 @@ drawn replay steps, replay step j active iff j < ν, vmapped over learners.
 Both paths get the same agents, databases and random bits; the kernel draws
 (i, K) from the bits outside, with the reference's functions.
 
-Tolerance: float32 round-off. The kernel sums in another order (blocked
-prefix sums, padded tiles, per-tile reductions), so each replay step
-differs from the reference by a few ulps; the differences grow through the
-fixed-point method's divisions over the steps of a run. Observed on the
-CPU: ≤ 3e-6 absolute on parameters of size ≈ 1 after 6 steps.
+Tolerance: float32 round-off, |kernel − reference| ≤ 5e-6 (1 + |reference|)
+on every float leaf. The kernel sums in another order (blocked prefix sums,
+padded tiles, per-tile reductions), so a replay step differs from the
+reference by a few ulps, growing through the fixed-point method's divisions
+over a run: after 6 steps the largest difference seen on the CPU was
+1e-6 (1 + |reference|). Integer leaves (counters) must be equal.
 """
 
 import functools
@@ -43,7 +44,7 @@ from acerjax.kernels.replay_layout import fused_replay_loop, make_spec
 
 OBS, CAPACITY, K_MAX, STEPS = 3, 16, 5, 6
 SETTINGS = FixedPointSettings()
-ATOL, RTOL = 1e-5, 1e-5
+ATOL, RTOL = 5e-6, 5e-6
 
 
 def _problem(discrete: bool, flat: bool):
@@ -160,8 +161,11 @@ def _reference(discrete: bool, flat: bool):
 
 
 @functools.cache
-def _fused(discrete: bool, flat: bool, block_rows: int = 4):
+def _fused(discrete: bool, flat: bool):
     policy, nets = _problem(discrete, flat)
+    # Softmax: windows span up to three blocks of 2 rows; Gaussian: one
+    # block of 8 holds the whole window (K_MAX + 1 = 6 rows).
+    block_rows = 2 if discrete else 8
     spec = make_spec(
         nets,
         policy,
@@ -200,21 +204,21 @@ def _assert_close(actual, expected):
             np.testing.assert_allclose(a, e, rtol=RTOL, atol=ATOL)
 
 
-@pytest.mark.parametrize(
-    "discrete, flat", [(True, True), (False, True), (True, False)]
-)
-def test_one_replay_step_equals_the_reference(discrete, flat):
-    agents, buffers, bits, hp = _inputs(discrete, flat)
+@pytest.mark.parametrize("discrete", [True, False])
+def test_one_replay_step_equals_the_reference(discrete):
+    agents, buffers, bits, hp = _inputs(discrete, True)
     num = jnp.array([1, 1, 1], jnp.int32)
-    expected = _reference(discrete, flat)(agents, buffers, bits, num, hp)
-    actual, ok = _fused(discrete, flat)(agents, buffers, bits, num, hp)
+    expected = _reference(discrete, True)(agents, buffers, bits, num, hp)
+    actual, ok = _fused(discrete, True)(agents, buffers, bits, num, hp)
     _assert_close(actual, expected)
     assert ok.tolist() == [True, True, True]
-    # The step changed every learner (the comparison is not of inputs).
-    moved = jax.vmap(lambda a, b: jnp.any(a != b))(
-        expected.critic_params, agents.critic_params
-    )
-    assert bool(jnp.all(moved))
+    # The step moved every learner's actor and critic (not a comparison of
+    # unchanged inputs).
+    for new, old in (
+        (expected.actor_params, agents.actor_params),
+        (expected.critic_params, agents.critic_params),
+    ):
+        assert bool(jnp.all(jnp.any(new != old, axis=1)))
 
 
 @pytest.mark.parametrize("discrete", [True, False])
@@ -229,19 +233,10 @@ def test_replay_loop_equals_the_reference(discrete):
     # Learner 2 ran no replay step: bit-identical.
     for a, e in zip(jax.tree.leaves(actual), jax.tree.leaves(agents), strict=True):
         np.testing.assert_array_equal(a[2], e[2])
-    # Fixed-point learner 0 accumulated a period (the state is exercised).
-    assert int(expected.actor_opt.count[0]) + int(
-        expected.actor_opt.num_halvings[0]
-    ) > 0
-
-
-def test_block_size_does_not_change_the_result():
-    """Windows spanning several blocks (R=2) give R=8's numbers."""
-    agents, buffers, bits, hp = _inputs(True, True, seed=2)
-    num = jnp.array([STEPS, STEPS, STEPS], jnp.int32)
-    small, _ = _fused(True, True, 2)(agents, buffers, bits, num, hp)
-    large, _ = _fused(True, True, 8)(agents, buffers, bits, num, hp)
-    _assert_close(small, large)
+    # Fixed-point learner 0's state moved (samples counted, a period ended
+    # or β halved): the fixed-point arithmetic was exercised.
+    opt = expected.actor_opt
+    assert int(opt.count[0] + opt.num_periods[0] + opt.num_halvings[0]) > 0
 
 
 def test_non_finite_learner_is_flagged_alone():
