@@ -1,0 +1,377 @@
+"""Benchmark: the replay of one environment step, fused kernel vs XLA vs the floor.
+
+Per environment step (``comp_steps`` replay steps: 100 octopus, 30
+half-cheetah), vmapped over 1, 10, 50 and 100 learners, each timed as a
+``lax.scan`` of ``--env-steps`` environment steps inside one jit:
+
+* ``xla``: the learner's replay loop, a scan of
+  :func:`acerjax.acer.make_replay_step` (``gradient_from="sample"``).
+* ``fused``: :func:`acerjax.kernels.replay.fused_replay` on the kernel's own
+  state layout (what a learner carrying that layout pays), the (i, K) draws
+  in XLA.
+* ``fused_convert``: :func:`acerjax.kernels.replay_layout.fused_replay_loop`,
+  the drop-in that converts the learner's ``AgentState`` in and out each
+  environment step.
+* ``floor``: ``comp_steps`` bare two-gradient SGD updates of the same
+  perceptrons (actor −ln π(a|s), critic ½(V(s) − r)²) on one sample each.
+
+Before timing, one environment step of ``fused_convert`` is compared with
+``xla`` from the same state (``max_abs_diff``: the GPU kernel's arithmetic,
+TF32 or not, shows here). Achieved FLOP/s and bytes/s of the fused kernel
+use the budget of :mod:`acerjax.kernels.replay` with the rows the draws
+actually evaluate. Rows are written to ``--json`` as they are measured; a
+``--deadline`` (seconds) skips what would not finish.
+
+Usage (one device call, ≤ 9 minutes)::
+
+    python experiments/bench_fused_replay.py --json $OUT/fused_replay.json \\
+        --deadline 500
+    python experiments/bench_fused_replay.py --interpret --learners 1 \\
+        --presets octopus --env-steps 1 --repeats 1   # CPU smoke run
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import json
+import math
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from acerjax.acer import (
+    AcerHParams,
+    FixedPointSettings,
+    ReplayStepSpec,
+    TransitionLayout,
+    agent_init,
+    canonicalize_hparams,
+    k_max_for_tail,
+    make_acer_networks,
+    make_policy,
+    make_replay_step,
+    replay_bits,
+)
+from acerjax.acer.replay import ReplayBuffer
+from acerjax.envs.base import BoxActions, DiscreteActions
+from acerjax.kernels.replay import fused_replay
+from acerjax.kernels.replay_layout import (
+    fixed_point_hyperparams,
+    fused_replay_loop,
+    hyper_vector,
+    make_spec,
+    pack_agent,
+    replay_draws,
+)
+
+# H100 SXM peaks (NVIDIA datasheet): FP32 non-tensor FLOP/s, HBM3 bytes/s.
+PEAK_FLOPS, PEAK_BYTES = 67e12, 3.35e12
+
+
+@dataclasses.dataclass(frozen=True)
+class Sizes:
+    """A preset's sizes (the paper's settings, acerjax.acer.presets)."""
+
+    observation_size: int
+    action_space: DiscreteActions | BoxActions
+    actor_hidden: int
+    critic_hidden: int
+    buffer_size: int
+    rho: float
+    comp_steps: int
+
+
+PRESETS = {
+    "octopus": Sizes(12, DiscreteActions(6), 50, 100, 10_000, 0.8, 100),
+    "cheetah": Sizes(17, BoxActions(6, -1.0, 1.0), 160, 160, 100_000, 0.9, 30),
+}
+
+
+def filled_buffers(sizes: Sizes, layout: TransitionLayout, key, learners: int):
+    """``[L]`` databases of 5000 random tuples (episodes of ≈ 100 steps)."""
+    count = min(sizes.buffer_size, 5000)
+    k_obs, k_act, k_rew, k_end = jax.random.split(key, 4)
+    shape = (learners, count)
+    obs = jax.random.normal(k_obs, shape + (sizes.observation_size,))
+    if isinstance(sizes.action_space, DiscreteActions):
+        actions = jax.random.randint(k_act, shape, 0, sizes.action_space.n)
+        actions = actions[..., None].astype(jnp.float32)
+    else:
+        actions = jax.random.normal(k_act, shape + (sizes.action_space.dim,))
+    ends = jax.random.bernoulli(k_end, 0.01, shape).astype(jnp.float32)[..., None]
+    rows = jnp.concatenate(
+        [
+            obs,
+            actions,
+            jnp.full(shape + (1,), -1.5),
+            jax.random.normal(k_rew, shape + (1,)),
+            jnp.roll(obs, -1, axis=1),
+            ends,
+            jnp.zeros(shape + (1,)),
+        ],
+        axis=-1,
+    )
+    data = jnp.zeros((learners, sizes.buffer_size, layout.row_size))
+    data = data.at[:, :count].set(rows)
+    fill = jnp.full((learners,), count, jnp.int32)
+    return ReplayBuffer(
+        data=data, position=fill % sizes.buffer_size, size=fill, layout=layout
+    )
+
+
+def make_programs(sizes: Sizes, learners: int, env_steps: int, interpret: bool):
+    """Jitted scans over ``env_steps`` environment steps, and their inputs."""
+    policy = make_policy(sizes.action_space)
+    nets = make_acer_networks(
+        sizes.observation_size,
+        policy.output_size,
+        actor_hidden=sizes.actor_hidden,
+        critic_hidden=sizes.critic_hidden,
+        flat_params=True,
+    )
+    k_max = k_max_for_tail(sizes.rho)
+    settings = FixedPointSettings()
+    S = sizes.comp_steps
+    hp = canonicalize_hparams(AcerHParams(rho=sizes.rho, use_fixed_point=True))
+    hps = jax.tree.map(lambda x: jnp.broadcast_to(x, (learners,)), hp)
+    step = make_replay_step(
+        ReplayStepSpec(
+            networks=nets,
+            policy=policy,
+            k_max=k_max,
+            fixed_point=settings,
+            gradient_from="sample",
+        )
+    )
+    spec = make_spec(
+        nets, policy, k_max=k_max, capacity=sizes.buffer_size, num_steps=S
+    )
+    discrete = isinstance(sizes.action_space, DiscreteActions)
+    layout = TransitionLayout(sizes.observation_size, policy.action_shape(), discrete)
+    k_agents, k_data, k_bits = jax.random.split(jax.random.key(0), 3)
+    agents = jax.vmap(lambda k: agent_init(nets, k, hp, settings))(
+        jax.random.split(k_agents, learners)
+    )
+    buffers = filled_buffers(sizes, layout, k_data, learners)
+    bits = jax.vmap(jax.vmap(lambda k: replay_bits(k, S)))(
+        jax.random.split(k_bits, (env_steps, learners))
+    )  # [E, L, S, 2]
+    num = jnp.full((learners,), S, jnp.int32)
+
+    def xla_loop(agent, buffer, bits_l, h):
+        def body(agent, b):
+            return step(agent, buffer, b, jnp.bool_(True), h)[0], None
+
+        return jax.lax.scan(body, agent, bits_l)[0]
+
+    def xla(agents, buffers, bits):
+        def env_step(agents, b):
+            return jax.vmap(xla_loop)(agents, buffers, b, hps), None
+
+        return jax.lax.scan(env_step, agents, bits)[0]
+
+    def fused_convert(agents, buffers, bits):
+        def env_step(agents, b):
+            out, _ = fused_replay_loop(
+                spec, nets, agents, buffers, b, num, hps, settings, interpret=interpret
+            )
+            return out, None
+
+        return jax.lax.scan(env_step, agents, bits)[0]
+
+    fps = jax.vmap(lambda h: fixed_point_hyperparams(h, settings))(hps)
+    hyper = jax.vmap(hyper_vector)(hps, *fps)
+    oldest = (buffers.position - buffers.size) % sizes.buffer_size
+    meta = jnp.stack([oldest, buffers.size, num, 0 * num], -1).astype(jnp.int32)
+
+    def fused(state, buffers, bits):
+        def env_step(state, b):
+            offsets, truncations = jax.vmap(
+                lambda buf, x, rho: replay_draws(buf, x, rho, k_max)
+            )(buffers, b, hps.rho)
+            state, _ = fused_replay(
+                spec, state, buffers.data, meta, offsets, truncations, hyper,
+                interpret=interpret,
+            )
+            return state, None
+
+        return jax.lax.scan(env_step, state, bits)[0]
+
+    pp = hp.policy_params()
+
+    def floor(agents, buffers, bits):
+        del bits
+
+        def one(actor, critic, data):
+            def body(params, j):
+                actor, critic = params
+                t = layout.unpack(jax.lax.dynamic_index_in_dim(data, j, 0, False))
+
+                def actor_loss(p):
+                    return -policy.log_prob(nets.actor_apply(p, t.obs), t.action, pp)
+
+                def critic_loss(q):
+                    return 0.5 * (nets.critic_apply(q, t.obs) - t.reward) ** 2
+
+                actor = actor - 1e-3 * jax.grad(actor_loss)(actor)
+                critic = critic - 1e-3 * jax.grad(critic_loss)(critic)
+                return (actor, critic), None
+
+            return jax.lax.scan(body, (actor, critic), jnp.arange(S))[0]
+
+        params = (agents.actor_params, agents.critic_params)
+
+        def env_step(params, _):
+            return jax.vmap(one)(*params, buffers.data), None
+
+        return jax.lax.scan(env_step, params, None, length=env_steps)[0]
+
+    fused_state = jax.jit(jax.vmap(lambda a: pack_agent(spec, nets, a)))(agents)
+    programs = {
+        "xla": (jax.jit(xla), (agents, buffers, bits)),
+        "fused": (jax.jit(fused), (fused_state, buffers, bits)),
+        "fused_convert": (jax.jit(fused_convert), (agents, buffers, bits)),
+        "floor": (jax.jit(floor), (agents, buffers, bits)),
+    }
+    rows_per_step = _rows_evaluated(bits, buffers, hps.rho, k_max, spec.block_rows)
+    return programs, spec, rows_per_step
+
+
+def _rows_evaluated(bits, buffers, rho, k_max, block_rows) -> float:
+    """Mean window rows the kernel evaluates per replay step (blocks up to K)."""
+    truncations = jax.vmap(
+        jax.vmap(lambda buf, x, r: replay_draws(buf, x, r, k_max)[1]),
+        in_axes=(None, 0, None),
+    )(buffers, bits, rho)
+    blocks = np.asarray(truncations) // block_rows + 1
+    return float(blocks.mean() * block_rows)
+
+
+def flops_per_replay_step(spec, rows: float) -> tuple[float, int]:
+    """``(FLOP, padded parameters)``: the kernel docstring's budget per replay step.
+
+    Padded sizes, ``rows`` window rows evaluated.
+    """
+    o, ha, a, hc = (
+        spec.obs_pad,
+        spec.actor_hidden_pad,
+        spec.action_pad,
+        spec.critic_hidden_pad,
+    )
+    actor, critic = o * ha + ha * a, o * hc + hc
+    window = 2 * rows * (3 * actor + 6 * critic)
+    gradients = 6 * spec.block_rows * (actor + critic) * 2
+    params = sum(math.prod(s) for s in spec.tile_shapes()[0]) + sum(
+        math.prod(s) for s in spec.tile_shapes()[1]
+    )
+    return window + gradients + 30 * params, params
+
+
+def time_call(fn, args, repeats: int) -> float:
+    """Best wall time over ``repeats`` calls, after one warm-up."""
+    jax.block_until_ready(fn(*args))
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def max_abs_diff(a, b) -> float:
+    return max(
+        float(jnp.max(jnp.abs(x.astype(jnp.float32) - y.astype(jnp.float32))))
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+        if jnp.issubdtype(x.dtype, jnp.floating)
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--presets", default="octopus,cheetah")
+    parser.add_argument("--learners", default="50,1,10,100")
+    parser.add_argument("--env-steps", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--programs", default="fused,xla,floor,fused_convert")
+    parser.add_argument("--deadline", type=float, default=float("inf"))
+    parser.add_argument("--interpret", action="store_true")
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args()
+
+    start = time.perf_counter()
+    device = jax.devices()[0]
+    meta = dict(
+        backend=jax.default_backend(),
+        device=device.device_kind,
+        jax=jax.__version__,
+        host=platform.node(),
+        env_steps=args.env_steps,
+        repeats=args.repeats,
+        interpret=args.interpret,
+        date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        peak_flops=PEAK_FLOPS,
+        peak_bytes=PEAK_BYTES,
+    )
+    print(f"# bench_fused_replay {meta}", flush=True)
+    rows = []
+
+    def save():
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(dict(meta=meta, rows=rows), f, indent=2)
+
+    names = args.programs.split(",")
+    for preset in args.presets.split(","):
+        sizes = PRESETS[preset]
+        for n in (int(x) for x in args.learners.split(",")):
+            if time.perf_counter() - start > args.deadline:
+                print(f"# deadline: skipping {preset} learners={n}", flush=True)
+                continue
+            programs, spec, rows_eval = make_programs(
+                sizes, n, args.env_steps, args.interpret
+            )
+            row = dict(preset=preset, learners=n, comp_steps=sizes.comp_steps)
+            row["rows_per_replay_step"] = rows_eval
+            if "fused_convert" in names:
+                # One environment step of both paths from the same state.
+                fn, (agents, buffers, bits) = programs["xla"]
+                ref = fn(agents, buffers, bits[:1])
+                got = programs["fused_convert"][0](agents, buffers, bits[:1])
+                row["max_abs_diff"] = max_abs_diff(got, ref)
+            for name in names:
+                if time.perf_counter() - start > args.deadline:
+                    break
+                fn, inputs = programs[name]
+                t0 = time.perf_counter()
+                compiled = fn.lower(*inputs).compile()
+                row[f"{name}_compile_s"] = time.perf_counter() - t0
+                seconds = time_call(compiled, inputs, args.repeats) / args.env_steps
+                row[f"{name}_s"] = seconds
+                print(
+                    f"# {preset} learners={n} {name}: {1e6 * seconds:.1f} µs"
+                    " per environment step",
+                    flush=True,
+                )
+            if "fused_s" in row:
+                flops, params = flops_per_replay_step(spec, rows_eval)
+                total = flops * sizes.comp_steps * n
+                # State in and out once per launch; database rows three times.
+                moved = n * (2 * 16 * params + 3 * rows_eval * spec.row_size * 4)
+                row["fused_flops_per_s"] = total / row["fused_s"]
+                row["fused_bytes_per_s"] = moved / row["fused_s"]
+            for name in ("xla", "fused", "fused_convert"):
+                if f"{name}_s" in row and "floor_s" in row:
+                    row[f"{name}_over_floor"] = row[f"{name}_s"] / row["floor_s"]
+            rows.append(row)
+            save()
+    print(json.dumps(rows, indent=1))
+    save()
+
+
+if __name__ == "__main__":
+    main()
