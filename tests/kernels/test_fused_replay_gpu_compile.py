@@ -1,0 +1,93 @@
+"""The fused replay kernel compiles for an H100 without a GPU (deviceless).
+
+Interpret mode cannot see Triton's lowering rules (power-of-two shapes, no
+slicing of loaded values, dtypes of selects); XLA:GPU's ahead-of-time
+compilation for a CUDA target description runs Pallas's Triton lowering,
+Triton and ptxas on this machine. Needs the CUDA plugin of the installed jax
+(``pip install "jax-cuda12-plugin==$(jax version)" nvidia-cuda-nvcc-cu12``);
+skipped only where it is absent.
+"""
+
+import importlib.util
+import pathlib
+import re
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+from acerjax.kernels import replay_math as rm
+from acerjax.kernels.replay import (
+    NUM_HYPER_SLOTS,
+    NUM_SCALAR_SLOTS,
+    FusedReplaySpec,
+    FusedState,
+    fused_replay,
+)
+
+H100 = (
+    pathlib.Path(__file__).resolve().parents[2]
+    / "experiments"
+    / "gpu_targets"
+    / "h100_sxm.txtpb"
+)
+
+pytestmark = pytest.mark.skipif(
+    importlib.util.find_spec("jax_plugins.xla_cuda12") is None,
+    reason="needs jax-cuda12-plugin for a deviceless CUDA compile",
+)
+
+
+def _h100():
+    from jax.experimental import topologies
+
+    topology = topologies.get_topology_desc(
+        platform="cuda", target_config=H100.read_text(), topology="1x1x1"
+    )
+    return topology.devices[0]
+
+
+def _compiled_text(spec: FusedReplaySpec, learners: int) -> str:
+    device = _h100()
+    sharding = jax.sharding.SingleDeviceSharding(device)
+
+    def shape(s, dtype=jnp.float32):
+        return jax.ShapeDtypeStruct(s, dtype, sharding=sharding)
+
+    actor, critic = spec.tile_shapes()
+    state = FusedState(
+        rm.Perceptron(*(shape((learners, 4, *s)) for s in actor)),
+        rm.Perceptron(*(shape((learners, 4, *s)) for s in critic)),
+        shape((learners, 2, NUM_SCALAR_SLOTS)),
+    )
+    steps = (learners, spec.num_steps)
+    args = (
+        state,
+        shape((learners, spec.capacity, spec.row_size)),
+        shape((learners, 4), jnp.int32),
+        shape(steps, jnp.int32),
+        shape(steps, jnp.int32),
+        shape((learners, NUM_HYPER_SLOTS)),
+    )
+    # The state is donated, as a learner carrying it would: outputs alias it.
+    call = jax.jit(lambda *a: fused_replay(spec, *a), donate_argnums=0)
+    with jax.default_device(device):  # jax ≥ 0.11 lowers for the default device
+        return call.lower(*args).compile().as_text()
+
+
+@pytest.mark.parametrize(
+    "spec",
+    [
+        # Octopus sizes, softmax actor.
+        FusedReplaySpec(12, 6, True, 50, 100, "tanh", 41, 10_000, 100),
+        # Small Gaussian learner with the logistic unit (the other branches).
+        FusedReplaySpec(5, 3, False, 9, 12, "logistic", 20, 500, 8),
+    ],
+    ids=["octopus", "gaussian"],
+)
+def test_one_triton_kernel_no_copies(spec):
+    text = _compiled_text(spec, learners=3)
+    assert text.count('custom_call_target="__gpu$xla.gpu.triton"') == 1
+    assert "grid_x = 3" in text  # one program per learner
+    # Donated and aliased: no copy of the state around the kernel.
+    assert not re.search(r"= \S+ copy\(", text)
