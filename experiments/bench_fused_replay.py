@@ -148,9 +148,7 @@ def make_programs(sizes: Sizes, learners: int, env_steps: int, interpret: bool):
             gradient_from="sample",
         )
     )
-    spec = make_spec(
-        nets, policy, k_max=k_max, capacity=sizes.buffer_size, num_steps=S
-    )
+    spec = make_spec(nets, policy, k_max=k_max, capacity=sizes.buffer_size, num_steps=S)
     discrete = isinstance(sizes.action_space, DiscreteActions)
     layout = TransitionLayout(sizes.observation_size, policy.action_shape(), discrete)
     k_agents, k_data, k_bits = jax.random.split(jax.random.key(0), 3)
@@ -195,7 +193,13 @@ def make_programs(sizes: Sizes, learners: int, env_steps: int, interpret: bool):
                 lambda buf, x, rho: replay_draws(buf, x, rho, k_max)
             )(buffers, b, hps.rho)
             state, _ = fused_replay(
-                spec, state, buffers.data, meta, offsets, truncations, hyper,
+                spec,
+                state,
+                buffers.data,
+                meta,
+                offsets,
+                truncations,
+                hyper,
                 interpret=interpret,
             )
             return state, None

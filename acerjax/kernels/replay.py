@@ -1,4 +1,4 @@
-"""Fused replay: all ν(t) replay steps of one environment step, every learner, one launch.
+"""Fused replay: the ν(t) replay steps of every learner in one kernel launch.
 
 What it fuses: the learner's replay loop (``Learner.replay_loop``: a scan of
 ``acerjax.acer.replay_step.make_replay_step`` with ``gradient_from="sample"``)
@@ -66,7 +66,9 @@ HYPER_FIELDS = (
     "sigma",
     "penalty_coef",
     "penalty_bound",
-) + tuple(f"{net}_{f}" for net in ("actor", "critic") for f in rm.FixedPointLeaves._fields)
+) + tuple(
+    f"{net}_{f}" for net in ("actor", "critic") for f in rm.FixedPointLeaves._fields
+)
 NUM_HYPER_SLOTS = 32
 META_FIELDS = ("oldest", "size", "num_replays", "unused")
 
@@ -129,16 +131,22 @@ class FusedReplaySpec:
         if not isinstance(self.k_max, int) or self.k_max < 0:
             raise ValueError(f"k_max must be an int >= 0, got {self.k_max!r}")
         if next_power_of_two(self.block_rows) != self.block_rows:
-            raise ValueError(f"block_rows must be a power of two, got {self.block_rows}")
+            raise ValueError(
+                f"block_rows must be a power of two, got {self.block_rows}"
+            )
         if self.activation not in ("tanh", "logistic"):
-            raise ValueError(f"activation must be tanh or logistic: {self.activation!r}")
+            raise ValueError(
+                f"activation must be tanh or logistic: {self.activation!r}"
+            )
         for name, allowed in (
             ("scaling", ("max", "decay", "current")),
             ("hbar_floor", ("sq_norm", "scaled")),
             ("increment", ("rel", "exp")),
         ):
             if getattr(self, name) not in allowed:
-                raise ValueError(f"{name} must be one of {allowed}: {getattr(self, name)!r}")
+                raise ValueError(
+                    f"{name} must be one of {allowed}: {getattr(self, name)!r}"
+                )
 
     # --- padded sizes ----------------------------------------------------
     @property
@@ -232,7 +240,7 @@ def _kernel(spec: FusedReplaySpec, *refs):
         refs[23],
     )
     R = spec.block_rows
-    O, A = spec.observation_size, spec.action_size
+    obs_size, out_size = spec.observation_size, spec.action_size
     cols = spec.columns()
     act = spec.activation
     options = dict(
@@ -259,9 +267,9 @@ def _kernel(spec: FusedReplaySpec, *refs):
     strict_lower = rows[:, None] > rows[None, :]
     row0 = jax.lax.broadcasted_iota(jnp.int32, (R, 1), 0) == 0
     obs_cols = jax.lax.broadcasted_iota(jnp.int32, (R, spec.obs_pad), 1)
-    obs_mask = obs_cols < O
+    obs_mask = obs_cols < obs_size
     out_cols = jax.lax.broadcasted_iota(jnp.int32, (1, spec.action_pad), 1)
-    out_mask = out_cols < A
+    out_mask = out_cols < out_size
     actor_hidden_mask = (
         jax.lax.broadcasted_iota(jnp.int32, (1, spec.actor_hidden_pad), 1)
         < spec.actor_hidden
@@ -283,13 +291,17 @@ def _kernel(spec: FusedReplaySpec, *refs):
             action = data_ref[physical, cols["action"]]
         else:
             a_cols = jax.lax.broadcasted_iota(jnp.int32, (R, spec.action_pad), 1)
-            action = load_columns(physical, cols["action"], A, a_cols, a_cols < A)
+            action = load_columns(
+                physical, cols["action"], out_size, a_cols, a_cols < out_size
+            )
         terminated = data_ref[physical, cols["terminated"]] > 0.5
         truncated = data_ref[physical, cols["truncated"]] > 0.5
         newest = logical == size - 1
         return _Block(
-            obs=load_columns(physical, cols["obs"], O, obs_cols, obs_mask),
-            next_obs=load_columns(physical, cols["next_obs"], O, obs_cols, obs_mask),
+            obs=load_columns(physical, cols["obs"], obs_size, obs_cols, obs_mask),
+            next_obs=load_columns(
+                physical, cols["next_obs"], obs_size, obs_cols, obs_mask
+            ),
             action=action,
             log_prob=data_ref[physical, cols["log_prob"]],
             reward=data_ref[physical, cols["reward"]],
@@ -301,7 +313,7 @@ def _kernel(spec: FusedReplaySpec, *refs):
         _, mu = rm.actor_forward(p, blk.obs, act, actor_hidden_mask)
         if spec.discrete:
             return rm.softmax_log_prob(mu, blk.action, out_mask, temperature)[0]
-        return rm.gaussian_log_prob(mu, blk.action, sigma, A)
+        return rm.gaussian_log_prob(mu, blk.action, sigma, out_size)
 
     def td_error(q, blk):
         """d_k = r_k + γ V̄(s′_k) (0 if terminal) − V̄(s_k), ``[R]``."""
@@ -315,7 +327,9 @@ def _kernel(spec: FusedReplaySpec, *refs):
         Evaluates blocks while a row of the block can be included (row ≤ K,
         no earlier row ended): only the rows the sampled K needs.
         """
-        pairs = [(c, a) for c in range(len(critic_points)) for a in range(len(actor_points))]
+        pairs = [
+            (c, a) for c in range(len(critic_points)) for a in range(len(actor_points))
+        ]
         zero = jnp.float32(0.0)
 
         def cond(carry):
@@ -332,8 +346,14 @@ def _kernel(spec: FusedReplaySpec, *refs):
             k_float = k.astype(jnp.float32)
             accs = tuple(
                 rm.coefficient_block(
-                    acc, ds[c], ratios[a], include, k_float,
-                    alpha=alpha, log_b=log_b, lower=lower,
+                    acc,
+                    ds[c],
+                    ratios[a],
+                    include,
+                    k_float,
+                    alpha=alpha,
+                    log_b=log_b,
+                    lower=lower,
                 )
                 for acc, (c, a) in zip(accs, pairs, strict=True)
             )
@@ -419,7 +439,11 @@ def _kernel(spec: FusedReplaySpec, *refs):
 def _learner_spec(shape) -> pl.BlockSpec:
     """One learner's block of an ``[L, ...]`` array (the learner axis squeezed)."""
     rest = tuple(shape[1:])
-    return pl.BlockSpec((None, *rest), lambda l, n=len(rest): (l,) + (0,) * n)
+
+    def index_map(learner):
+        return (learner,) + (0,) * len(rest)
+
+    return pl.BlockSpec((None, *rest), index_map)
 
 
 @functools.partial(jax.jit, static_argnames=("spec", "interpret"))

@@ -38,6 +38,7 @@ from acerjax.kernels.replay import (
 from acerjax.optim.fixed_point import FixedPointHyperParams, FixedPointState
 
 _INT_SCALARS = ("count", "num_periods", "num_halvings")
+_DEFAULT_SETTINGS = FixedPointSettings()
 
 
 def make_spec(
@@ -47,7 +48,7 @@ def make_spec(
     k_max: int,
     capacity: int,
     num_steps: int,
-    settings: FixedPointSettings = FixedPointSettings(),
+    settings: FixedPointSettings = _DEFAULT_SETTINGS,
     block_rows: int = 8,
     num_warps: int = 4,
 ) -> FusedReplaySpec:
@@ -80,7 +81,10 @@ def pack_params(tree: Any, shapes: rm.Perceptron, critic: bool) -> rm.Perceptron
     w2 = output["kernel"].T if critic else output["kernel"]  # critic: a row
     leaves = (hidden["kernel"], hidden["bias"][None], w2, output["bias"][None])
     return rm.Perceptron(
-        *(_pad(jnp.asarray(x, jnp.float32), s) for x, s in zip(leaves, shapes, strict=True))
+        *(
+            _pad(jnp.asarray(x, jnp.float32), s)
+            for x, s in zip(leaves, shapes, strict=True)
+        )
     )
 
 
@@ -102,7 +106,11 @@ def _flat(networks: AcerNetworks, actor: bool):
     if not networks.flat_params:
         return (lambda x: x), (lambda t, like: t)
     to_tree = networks.actor_tree if actor else networks.critic_tree
-    return to_tree, (lambda t, like: jnp.concatenate([jnp.ravel(x) for x in jax.tree.leaves(t)]).astype(like.dtype))
+    return to_tree, (
+        lambda t, like: jnp.concatenate(
+            [jnp.ravel(x) for x in jax.tree.leaves(t)]
+        ).astype(like.dtype)
+    )
 
 
 def pack_agent(spec: FusedReplaySpec, networks: AcerNetworks, agent: AgentState):
@@ -118,9 +126,12 @@ def pack_agent(spec: FusedReplaySpec, networks: AcerNetworks, agent: AgentState)
             pack_params(to_tree(x), shapes[n], critic=n == 1)
             for x in (params, opt.anchor, opt.grad_sum, opt.anchor_grad_sum)
         ]
-        nets.append(rm.Perceptron(*(jnp.stack(leaves) for leaves in zip(*points, strict=True))))
+        nets.append(
+            rm.Perceptron(*(jnp.stack(leaves) for leaves in zip(*points, strict=True)))
+        )
         values = [
-            jnp.asarray(getattr(opt, f), jnp.float32) for f in rm.FixedPointScalars._fields
+            jnp.asarray(getattr(opt, f), jnp.float32)
+            for f in rm.FixedPointScalars._fields
         ]
         values += [jnp.float32(0.0)] * (NUM_SCALAR_SLOTS - len(values))
         scalars.append(jnp.stack(values))
@@ -128,11 +139,10 @@ def pack_agent(spec: FusedReplaySpec, networks: AcerNetworks, agent: AgentState)
 
 
 def unpack_agent(
-    spec: FusedReplaySpec, networks: AcerNetworks, fused: FusedState, like: AgentState
+    networks: AcerNetworks, fused: FusedState, like: AgentState
 ) -> AgentState:
     """Unbatched FusedState → :class:`AgentState` with ``like``'s structure."""
-    del spec
-    out = []
+    nets = []
     for n, (params, opt, tiles) in enumerate(
         (
             (like.actor_params, like.actor_opt, fused.actor),
@@ -142,15 +152,20 @@ def unpack_agent(
         to_tree, from_tree = _flat(networks, actor=n == 0)
         template = to_tree(params)
 
-        def point(i, like_leaf, tiles=tiles, template=template, from_tree=from_tree):
-            tree = unpack_params(rm.Perceptron(*(x[i] for x in tiles)), template, n == 1)
-            return from_tree(tree, like_leaf)
+        def point(
+            i,
+            like_leaf,
+            tiles=tiles,
+            template=template,
+            from_tree=from_tree,
+            critic=n == 1,
+        ):
+            tiles_i = rm.Perceptron(*(x[i] for x in tiles))
+            return from_tree(unpack_params(tiles_i, template, critic), like_leaf)
 
-        fields = {
-            f: (
-                jnp.asarray(fused.scalars[n, k]).astype(
-                    jnp.int32 if f in _INT_SCALARS else jnp.float32
-                )
+        scalars = {
+            f: fused.scalars[n, k].astype(
+                jnp.int32 if f in _INT_SCALARS else jnp.float32
             )
             for k, f in enumerate(rm.FixedPointScalars._fields)
         }
@@ -158,10 +173,11 @@ def unpack_agent(
             anchor=point(1, opt.anchor),
             grad_sum=point(2, opt.grad_sum),
             anchor_grad_sum=point(3, opt.anchor_grad_sum),
-            **fields,
+            **scalars,
         )
-        out.append((point(0, params), new_opt))
-    return AgentState(out[0][0], out[1][0], out[0][1], out[1][1])
+        nets.append((point(0, params), new_opt))
+    (actor, actor_opt), (critic, critic_opt) = nets
+    return AgentState(actor, critic, actor_opt, critic_opt)
 
 
 def fixed_point_hyperparams(
@@ -200,7 +216,7 @@ def hyper_vector(
 def replay_draws(
     buffer: ReplayBuffer, bits: jax.Array, rho: jax.Array, k_max: int
 ) -> tuple[jax.Array, jax.Array]:
-    """``(offsets [S], truncations [S])`` from ``bits [S, 2]``, as the reference draws."""
+    """``(offsets [S], truncations [S])`` from ``bits [S, 2]``, as the reference."""
     offsets = jax.vmap(lambda b: offset_from_bits(buffer, b))(bits[:, 0])
     truncations = jax.vmap(lambda b: truncation_from_bits(b, rho, k_max))(bits[:, 1])
     return offsets, truncations
@@ -249,7 +265,14 @@ def fused_replay_loop(
     ).astype(jnp.int32)
     fused = jax.vmap(lambda a: pack_agent(spec, networks, a))(agents)
     fused, ok = fused_replay(
-        spec, fused, buffers.data, meta, offsets, truncations, hyper, interpret=interpret
+        spec,
+        fused,
+        buffers.data,
+        meta,
+        offsets,
+        truncations,
+        hyper,
+        interpret=interpret,
     )
-    new_agents = jax.vmap(lambda f, a: unpack_agent(spec, networks, f, a))(fused, agents)
+    new_agents = jax.vmap(lambda f, a: unpack_agent(networks, f, a))(fused, agents)
     return new_agents, ok

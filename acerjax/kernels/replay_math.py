@@ -123,10 +123,7 @@ def is_finite(x: jax.Array) -> jax.Array:
 
 def activate(pre: jax.Array, activation: str, mask: jax.Array) -> jax.Array:
     """σ(pre), exactly 0 where ``mask`` is False (padded hidden units)."""
-    if activation == "tanh":
-        h = jnp.tanh(pre)
-    else:  # logistic
-        h = 1.0 / (1.0 + jnp.exp(-pre))
+    h = jnp.tanh(pre) if activation == "tanh" else 1.0 / (1.0 + jnp.exp(-pre))
     return jnp.where(mask, h, 0.0)
 
 
@@ -331,9 +328,7 @@ def fixed_point_update(
         ),
     )
     next_point = _map(lambda a, g: a - beta * g, anchor, grad_sum)
-    return next_point, NetState(
-        net.params, anchor, grad_sum, anchor_grad_sum, scalars
-    )
+    return next_point, NetState(net.params, anchor, grad_sum, anchor_grad_sum, scalars)
 
 
 def step_rule(

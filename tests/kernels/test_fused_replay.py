@@ -247,9 +247,11 @@ def test_non_finite_learner_is_flagged_alone():
     expected = _reference(True, True)(agents, buffers, bits, num, hp)
     actual, ok = _fused(True, True)(agents, buffers, bits, num, hp)
     reference_ok = jax.vmap(
-        lambda a: all_finite((a.actor_params, a.critic_params))
-        & FixedPointRule().state_ok(a.actor_opt)
-        & FixedPointRule().state_ok(a.critic_opt)
+        lambda a: (
+            all_finite((a.actor_params, a.critic_params))
+            & FixedPointRule().state_ok(a.actor_opt)
+            & FixedPointRule().state_ok(a.critic_opt)
+        )
     )(expected)
     assert reference_ok.tolist() == [True, False, True]
     assert ok.tolist() == reference_ok.tolist()
