@@ -15,9 +15,11 @@ half-cheetah), vmapped over 1, 10, 50 and 100 learners, each timed as a
 * ``floor``: ``comp_steps`` bare two-gradient SGD updates of the same
   perceptrons (actor −ln π(a|s), critic ½(V(s) − r)²) on one sample each.
 
-Before timing, one environment step of ``fused_convert`` is compared with
-``xla`` from the same state (``max_abs_diff``: the GPU kernel's arithmetic,
-TF32 or not, shows here). Achieved FLOP/s and bytes/s of the fused kernel
+At the first learner count of each preset, one environment step of
+``fused_convert`` is compared with ``xla`` from the same state
+(``max_scaled_diff`` = max |fused − xla| / (1 + |xla|) over the learners'
+parameters and fixed-point states: the GPU kernel's arithmetic, TF32 or
+not, shows here). Achieved FLOP/s and bytes/s of the fused kernel
 use the budget of :mod:`acerjax.kernels.replay` with the rows the draws
 actually evaluate. Rows are written to ``--json`` as they are measured; a
 ``--deadline`` (seconds) skips what would not finish.
@@ -287,12 +289,15 @@ def time_call(fn, args, repeats: int) -> float:
     return best
 
 
-def max_abs_diff(a, b) -> float:
-    return max(
-        float(jnp.max(jnp.abs(x.astype(jnp.float32) - y.astype(jnp.float32))))
-        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
-        if jnp.issubdtype(x.dtype, jnp.floating)
-    )
+def max_scaled_diff(a, b) -> float:
+    """max |a − b| / (1 + |b|) over the float leaves (inf == inf counts as 0)."""
+    worst = 0.0
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        if jnp.issubdtype(x.dtype, jnp.floating):
+            same = x == y  # also +inf == +inf (n′ before the first period)
+            diff = jnp.where(same, 0.0, jnp.abs(x - y) / (1.0 + jnp.abs(y)))
+            worst = max(worst, float(jnp.max(diff)))
+    return worst
 
 
 def main() -> None:
@@ -330,9 +335,10 @@ def main() -> None:
                 json.dump(dict(meta=meta, rows=rows), f, indent=2)
 
     names = args.programs.split(",")
+    learners = [int(x) for x in args.learners.split(",")]
     for preset in args.presets.split(","):
         sizes = PRESETS[preset]
-        for n in (int(x) for x in args.learners.split(",")):
+        for n in learners:
             if time.perf_counter() - start > args.deadline:
                 print(f"# deadline: skipping {preset} learners={n}", flush=True)
                 continue
@@ -341,12 +347,12 @@ def main() -> None:
             )
             row = dict(preset=preset, learners=n, comp_steps=sizes.comp_steps)
             row["rows_per_replay_step"] = rows_eval
-            if "fused_convert" in names:
+            if "fused_convert" in names and n == learners[0]:
                 # One environment step of both paths from the same state.
                 fn, (agents, buffers, bits) = programs["xla"]
                 ref = fn(agents, buffers, bits[:1])
                 got = programs["fused_convert"][0](agents, buffers, bits[:1])
-                row["max_abs_diff"] = max_abs_diff(got, ref)
+                row["max_scaled_diff"] = max_scaled_diff(got, ref)
             for name in names:
                 if time.perf_counter() - start > args.deadline:
                     break
