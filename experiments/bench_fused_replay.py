@@ -11,7 +11,8 @@ half-cheetah), vmapped over 1, 10, 50 and 100 learners, each timed as a
   in XLA.
 * ``fused_convert``: :func:`acerjax.kernels.replay_layout.fused_replay_loop`,
   the drop-in that converts the learner's ``AgentState`` in and out each
-  environment step.
+  environment step (timed at the first learner count only, one environment
+  step per call).
 * ``floor``: ``comp_steps`` bare two-gradient SGD updates of the same
   perceptrons (actor −ln π(a|s), critic ½(V(s) − r)²) on one sample each.
 
@@ -335,6 +336,21 @@ def main() -> None:
                 json.dump(dict(meta=meta, rows=rows), f, indent=2)
 
     names = args.programs.split(",")
+
+    def timed(row, name, fn, inputs, env_steps):
+        """Compile, time, record ``{name}_s`` per environment step; the output."""
+        t0 = time.perf_counter()
+        compiled = fn.lower(*inputs).compile()
+        row[f"{name}_compile_s"] = time.perf_counter() - t0
+        seconds = time_call(compiled, inputs, args.repeats) / env_steps
+        row[f"{name}_s"] = seconds
+        print(
+            f"# {row['preset']} learners={row['learners']} {name}:"
+            f" {1e6 * seconds:.1f} µs per environment step",
+            flush=True,
+        )
+        return compiled(*inputs)
+
     learners = [int(x) for x in args.learners.split(",")]
     for preset in args.presets.split(","):
         sizes = PRESETS[preset]
@@ -347,26 +363,23 @@ def main() -> None:
             )
             row = dict(preset=preset, learners=n, comp_steps=sizes.comp_steps)
             row["rows_per_replay_step"] = rows_eval
-            if "fused_convert" in names and n == learners[0]:
-                # One environment step of both paths from the same state.
-                fn, (agents, buffers, bits) = programs["xla"]
-                ref = fn(agents, buffers, bits[:1])
-                got = programs["fused_convert"][0](agents, buffers, bits[:1])
-                row["max_scaled_diff"] = max_scaled_diff(got, ref)
             for name in names:
                 if time.perf_counter() - start > args.deadline:
                     break
+                if name == "fused_convert":
+                    continue  # at the first learner count only, below
                 fn, inputs = programs[name]
-                t0 = time.perf_counter()
-                compiled = fn.lower(*inputs).compile()
-                row[f"{name}_compile_s"] = time.perf_counter() - t0
-                seconds = time_call(compiled, inputs, args.repeats) / args.env_steps
-                row[f"{name}_s"] = seconds
-                print(
-                    f"# {preset} learners={n} {name}: {1e6 * seconds:.1f} µs"
-                    " per environment step",
-                    flush=True,
-                )
+                timed(row, name, fn, inputs, args.env_steps)
+            late = time.perf_counter() - start > args.deadline
+            if "fused_convert" in names and n == learners[0] and not late:
+                # One environment step of the drop-in and of the reference
+                # from the same state: their difference, and the drop-in's
+                # time (conversions included).
+                one, _, _ = make_programs(sizes, n, 1, args.interpret)
+                fn, inputs = one["fused_convert"]
+                got = timed(row, "fused_convert", fn, inputs, 1)
+                ref = one["xla"][0](*one["xla"][1])
+                row["max_scaled_diff"] = max_scaled_diff(got, ref)
             if "fused_s" in row:
                 flops, params = flops_per_replay_step(spec, rows_eval)
                 total = flops * sizes.comp_steps * n

@@ -50,9 +50,19 @@ def make_spec(
     num_steps: int,
     settings: FixedPointSettings = _DEFAULT_SETTINGS,
     block_rows: int = 8,
-    num_warps: int = 4,
+    num_warps: int | None = None,
 ) -> FusedReplaySpec:
-    """The kernel's static spec for a learner's networks, policy and sizes."""
+    """The kernel's static spec for a learner's networks, policy and sizes.
+
+    ``num_warps`` defaults to 8 where a padded hidden layer has ≥ 256 units
+    and 4 otherwise: the carried tiles are spread over more threads. For the
+    half-cheetah's 160-unit perceptrons ptxas (deviceless, H100) reports a
+    9 KB stack frame per thread with 8 warps against 18 KB with 4; the
+    octopus kernel with 4 warps uses 255 registers and a 592-byte frame.
+    """
+    if num_warps is None:
+        widest = max(networks.actor.hidden, networks.critic.hidden)
+        num_warps = 8 if widest > 128 else 4
     return FusedReplaySpec(
         observation_size=networks.observation_size,
         action_size=policy.output_size,
