@@ -271,8 +271,8 @@ def flops_per_replay_step(spec, rows: float) -> tuple[float, int]:
         spec.critic_hidden_pad,
     )
     actor, critic = o * ha + ha * a, o * hc + hc
-    window = 2 * rows * (3 * actor + 6 * critic)
-    gradients = 6 * spec.block_rows * (actor + critic) * 2
+    window = 2 * rows * (3 * actor + 6 * critic) - 4 * spec.block_rows * critic
+    gradients = 8 * spec.block_rows * (actor + critic)
     params = sum(math.prod(s) for s in spec.tile_shapes()[0]) + sum(
         math.prod(s) for s in spec.tile_shapes()[1]
     )
@@ -383,8 +383,8 @@ def main() -> None:
             if "fused_s" in row:
                 flops, params = flops_per_replay_step(spec, rows_eval)
                 total = flops * sizes.comp_steps * n
-                # State in and out once per launch; database rows three times.
-                moved = n * (2 * 16 * params + 3 * rows_eval * spec.row_size * 4)
+                # State in and out once per launch; database rows twice.
+                moved = n * (2 * 16 * params + 2 * rows_eval * spec.row_size * 4)
                 row["fused_flops_per_s"] = total / row["fused_s"]
                 row["fused_bytes_per_s"] = moved / row["fused_s"]
             for name in ("xla", "fused", "fused_convert"):

@@ -19,19 +19,22 @@ modules' scalars are the loop carry (registers, spilling to local memory
 where a tile is large); they are read from HBM once per launch and written
 once (the output buffers alias the inputs). The learner's database stays in
 HBM: each replay step reads only the window rows up to min(K, first ended
-row), in blocks of ``block_rows`` rows gathered at the ring's dynamic
-offsets, three times (the coefficients under θ/θ*, under θ′, and the
-sampled row's block for the gradients; the last two hit L1/L2).
+row), in blocks of ``block_rows`` = R rows gathered at the ring's dynamic
+offsets. Block 0 (the sampled tuple's) is read once and its forwards serve
+the coefficients and the gradients; later blocks are read twice (under
+θ/θ* and under θ′).
 
-FLOP/byte budget per learner and replay step (padded sizes O, H_A, A, H_C;
-m = rows evaluated, a multiple of ``block_rows`` = R): window forwards
-2m (3(O H_A + H_A A) + 6 (O H_C + H_C)); gradient block forwards and
-backwards ≈ 6R (O H_A + H_A A + O H_C + H_C); fixed-point updates
-≈ 30 (P_A + P_C) with P the padded parameter counts. Octopus (O=16,
-H_A=64, A=8, H_C=128, R=8, m=8): ≈ 0.36 MFLOP (window) + 0.17 (gradients)
-+ 0.12 (fixed point) ≈ 0.65 MFLOP, and ≈ 3 KB of database rows; per launch
-and learner the state moves 2 × 16 (P_A + P_C) bytes ≈ 125 KB. Half-cheetah
-(O=32, H=256, A=8, R=8, m=16): ≈ 4.3 MFLOP per replay step.
+FLOP/byte budget per learner and replay step, with a = O H_A + H_A A and
+c = O H_C + H_C the multiply-adds of one forward of one row (padded sizes)
+and m the window rows evaluated (a multiple of R): window forwards
+2 m (3a + 6c) − 4 R c FLOP (block 0 needs 3 actor and 4 critic forwards,
+later blocks 3 and 6); backwards at the sampled row (as R-row contractions)
+≈ 8 R (a + c); the two fixed-point updates ≈ 30 (P_A + P_C), P the padded
+parameter counts. Octopus (O=16, H_A=64, A=8, H_C=128, R=8, m=8):
+0.21 + 0.24 + 0.12 ≈ 0.57 MFLOP and ≈ 1 KB of database rows per replay
+step; per launch and learner the state moves 2 × 16 (P_A + P_C) bytes
+≈ 125 KB. Half-cheetah (O=32, H=256, A=8, R=8, m ≈ 16 for ρ = 0.9):
+≈ 2.3 + 1.2 + 0.6 ≈ 4.1 MFLOP per replay step.
 
 All dots are f32 at ``HIGHEST`` precision (Triton would use TF32); sizes are
 padded to powers of two with exact zeros (Triton's rule); nothing loaded is
@@ -309,28 +312,50 @@ def _kernel(spec: FusedReplaySpec, *refs):
             ended=terminated | truncated | newest | (logical >= size),
         )
 
-    def log_prob(p, blk):
-        _, mu = rm.actor_forward(p, blk.obs, act, actor_hidden_mask)
+    def actor_outputs(p, blk):
+        """``(hidden [R, H], μ [R, A], ln π(a) [R], π [R, A] or None)`` at p."""
+        h, mu = rm.actor_forward(p, blk.obs, act, actor_hidden_mask)
         if spec.discrete:
-            return rm.softmax_log_prob(mu, blk.action, out_mask, temperature)[0]
-        return rm.gaussian_log_prob(mu, blk.action, sigma, out_size)
+            log_prob, probs = rm.softmax_log_prob(mu, blk.action, out_mask, temperature)
+            return h, mu, log_prob, probs
+        return h, mu, rm.gaussian_log_prob(mu, blk.action, sigma, out_size), None
 
-    def td_error(q, blk):
-        """d_k = r_k + γ V̄(s′_k) (0 if terminal) − V̄(s_k), ``[R]``."""
-        _, v = rm.critic_forward(q, blk.obs, act, critic_hidden_mask)
+    def critic_outputs(q, blk):
+        """``(hidden at s [R, H], d [R])``, d_k = r_k + γ V̄(s′_k) − V̄(s_k) at q.
+
+        V̄(s′_k) counts as 0 where s′_k is terminal.
+        """
+        h, v = rm.critic_forward(q, blk.obs, act, critic_hidden_mask)
         _, v_next = rm.critic_forward(q, blk.next_obs, act, critic_hidden_mask)
-        return blk.reward + gamma * jnp.where(blk.terminated, 0.0, v_next) - v
+        return h, blk.reward + gamma * jnp.where(blk.terminated, 0.0, v_next) - v
 
-    def window_coefficients(offset, truncation, critic_points, actor_points):
-        """z for every (critic point, actor point) pair listed, over the window.
+    def window_coefficients(offset, truncation, first, critic_points, actor_points):
+        """z for every (critic point, actor point) pair, over the window.
 
-        Evaluates blocks while a row of the block can be included (row ≤ K,
-        no earlier row ended): only the rows the sampled K needs.
+        ``first = (include, seen, ds, log_ratios)`` is block 0 (rows 0..R−1),
+        which the caller evaluates itself and keeps for the gradients; the
+        loop evaluates further blocks while one of their rows can be included
+        (row ≤ K, no earlier row ended): only the rows the sampled K needs.
         """
         pairs = [
             (c, a) for c in range(len(critic_points)) for a in range(len(actor_points))
         ]
         zero = jnp.float32(0.0)
+
+        def add(accs, include, ds, ratios, k):
+            return tuple(
+                rm.coefficient_block(
+                    acc,
+                    ds[c],
+                    ratios[a],
+                    include,
+                    k.astype(jnp.float32),
+                    alpha=alpha,
+                    log_b=log_b,
+                    lower=lower,
+                )
+                for acc, (c, a) in zip(accs, pairs, strict=True)
+            )
 
         def cond(carry):
             b, seen = carry[0], carry[1]
@@ -341,33 +366,19 @@ def _kernel(spec: FusedReplaySpec, *refs):
             blk = load_block(offset, b)
             k = b * R + rows
             include, seen = rm.window_mask(blk.ended, k, truncation, seen, strict_lower)
-            ds = [td_error(q, blk) for q in critic_points]
-            ratios = [log_prob(p, blk) - blk.log_prob for p in actor_points]
-            k_float = k.astype(jnp.float32)
-            accs = tuple(
-                rm.coefficient_block(
-                    acc,
-                    ds[c],
-                    ratios[a],
-                    include,
-                    k_float,
-                    alpha=alpha,
-                    log_b=log_b,
-                    lower=lower,
-                )
-                for acc, (c, a) in zip(accs, pairs, strict=True)
-            )
-            return b + 1, seen, accs
+            ds = [critic_outputs(q, blk)[1] for q in critic_points]
+            ratios = [actor_outputs(p, blk)[2] - blk.log_prob for p in actor_points]
+            return b + 1, seen, add(accs, include, ds, ratios, k)
 
-        init = (jnp.int32(0), zero, tuple((zero, zero) for _ in pairs))
-        _, _, accs = jax.lax.while_loop(cond, body, init)
+        include, seen, ds, ratios = first
+        accs = add(tuple((zero, zero) for _ in pairs), include, ds, ratios, rows)
+        _, _, accs = jax.lax.while_loop(cond, body, (jnp.int32(1), seen, accs))
         return [z for z, _ in accs]
 
-    def actor_gradient(p, blk, z):
-        """∇[−z ln π(aᵢ; sᵢ, p) + l(sᵢ, p)] from the block holding row 0."""
-        h, mu = rm.actor_forward(p, blk.obs, act, actor_hidden_mask)
+    def actor_gradient(p, blk, outputs, z):
+        """∇[−z ln π(aᵢ; sᵢ, p) + l(sᵢ, p)] from block 0's forward at p."""
+        h, mu, _, probs = outputs
         if spec.discrete:
-            _, probs = rm.softmax_log_prob(mu, blk.action, out_mask, temperature)
             chosen = out_cols.astype(jnp.float32) == blk.action[:, None]
             d_log = (rm.indicator(chosen) - probs) / temperature
         else:
@@ -376,37 +387,53 @@ def _kernel(spec: FusedReplaySpec, *refs):
         d_mu = jnp.where(row0 & out_mask, d_mu, 0.0)
         return rm.actor_backward(p, blk.obs, h, d_mu, act)
 
-    def critic_gradient(q, blk, z):
-        """∇[−z V̄(sᵢ; q)] from the block holding row 0."""
-        h, _ = rm.critic_forward(q, blk.obs, act, critic_hidden_mask)
+    def critic_gradient(q, blk, hidden, z):
+        """∇[−z V̄(sᵢ; q)] from block 0's hidden units at q."""
         d_v = jnp.where(row0, -z, 0.0)
-        return rm.critic_backward(q, blk.obs, h, d_v, act)
+        return rm.critic_backward(q, blk.obs, hidden, d_v, act)
 
     def replay_step(j, carry):
         actor, critic = carry
         offset, truncation = offset_ref[j], trunc_ref[j]
+        # Block 0 holds the sampled tuple: its forwards serve the
+        # coefficients and the gradients.
         sample = load_block(offset, 0)
+        include, seen = rm.window_mask(
+            sample.ended, rows, truncation, jnp.float32(0.0), strict_lower
+        )
         # --- actor: z at θ and θ* with the current critic ν.
+        hidden_nu, d_nu = critic_outputs(critic.params, sample)
+        at_theta = actor_outputs(actor.params, sample)
+        at_anchor = actor_outputs(actor.anchor, sample)
+        first = (
+            include,
+            seen,
+            [d_nu],
+            [at_theta[2] - sample.log_prob, at_anchor[2] - sample.log_prob],
+        )
         z_theta, z_anchor = window_coefficients(
-            offset, truncation, [critic.params], [actor.params, actor.anchor]
+            offset, truncation, first, [critic.params], [actor.params, actor.anchor]
         )
         actor = rm.step_rule(
             actor,
-            actor_gradient(actor.params, sample, z_theta),
-            actor_gradient(actor.anchor, sample, z_anchor),
+            actor_gradient(actor.params, sample, at_theta, z_theta),
+            actor_gradient(actor.anchor, sample, at_anchor, z_anchor),
             fp_hp[0],
             hyper("actor_step_size"),
             use_fp,
             **options,
         )
         # --- critic: z at ν and ν* with the updated actor θ′.
+        hidden_anchor, d_anchor = critic_outputs(critic.anchor, sample)
+        log_prob_new = actor_outputs(actor.params, sample)[2]
+        first = (include, seen, [d_nu, d_anchor], [log_prob_new - sample.log_prob])
         z_nu, z_nu_anchor = window_coefficients(
-            offset, truncation, [critic.params, critic.anchor], [actor.params]
+            offset, truncation, first, [critic.params, critic.anchor], [actor.params]
         )
         critic = rm.step_rule(
             critic,
-            critic_gradient(critic.params, sample, z_nu),
-            critic_gradient(critic.anchor, sample, z_nu_anchor),
+            critic_gradient(critic.params, sample, hidden_nu, z_nu),
+            critic_gradient(critic.anchor, sample, hidden_anchor, z_nu_anchor),
             fp_hp[1],
             hyper("critic_step_size"),
             use_fp,
