@@ -23,7 +23,9 @@ parameters and fixed-point states: the GPU kernel's arithmetic, TF32 or
 not, shows here). Achieved FLOP/s and bytes/s of the fused kernel
 use the budget of :mod:`acerjax.kernels.replay` with the rows the draws
 actually evaluate. Rows are written to ``--json`` as they are measured; a
-``--deadline`` (seconds) skips what would not finish.
+``--deadline`` (seconds) starts nothing new once passed. A program compiles
+in about a minute on a loaded CPU host (Triton and ptxas on the kernel),
+so rows go by learner count first, both presets at each.
 
 Usage (one device call, ≤ 9 minutes)::
 
@@ -352,9 +354,11 @@ def main() -> None:
         return compiled(*inputs)
 
     learners = [int(x) for x in args.learners.split(",")]
-    for preset in args.presets.split(","):
-        sizes = PRESETS[preset]
-        for n in learners:
+    # Learner counts outermost: the first count of every preset comes first
+    # (a run cut by the deadline still has both presets' main rows).
+    for n in learners:
+        for preset in args.presets.split(","):
+            sizes = PRESETS[preset]
             if time.perf_counter() - start > args.deadline:
                 print(f"# deadline: skipping {preset} learners={n}", flush=True)
                 continue
