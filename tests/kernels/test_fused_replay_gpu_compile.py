@@ -78,8 +78,11 @@ def _compiled_text(spec: FusedReplaySpec, learners: int) -> str:
 @pytest.mark.parametrize(
     "spec",
     [
-        # Octopus sizes, softmax actor.
-        FusedReplaySpec(12, 6, True, 50, 100, "tanh", 41, 10_000, 100),
+        # Octopus sizes, softmax actor (Triton and ptxas take ~1 minute).
+        pytest.param(
+            FusedReplaySpec(12, 6, True, 50, 100, "tanh", 41, 10_000, 100),
+            marks=pytest.mark.slow,
+        ),
         # Small Gaussian learner with the logistic unit (the other branches).
         FusedReplaySpec(5, 3, False, 9, 12, "logistic", 20, 500, 8),
     ],
