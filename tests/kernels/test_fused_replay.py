@@ -37,6 +37,7 @@ from acerjax.acer import (
     make_policy,
     make_replay_step,
     replay_bits,
+    truncation_from_bits,
 )
 from acerjax.acer.step_rules import FixedPointRule
 from acerjax.envs.base import BoxActions, DiscreteActions
@@ -226,6 +227,12 @@ def test_replay_loop_equals_the_reference(discrete):
     """ν replay steps per learner (ν differs by learner) in one launch."""
     agents, buffers, bits, hp = _inputs(discrete, True, seed=1)
     num = jnp.array([STEPS, 3, 0], jnp.int32)
+    # The draws reach the K_max cap (learner 1's 4th step); learner 2's
+    # database of 4 tuples ends every window at its newest tuple.
+    ks = jax.vmap(jax.vmap(truncation_from_bits, (0, None, None)), (0, 0, None))(
+        bits[..., 1], hp.rho, K_MAX
+    )
+    assert int(ks[1, 3]) == K_MAX
     expected = _reference(discrete, True)(agents, buffers, bits, num, hp)
     actual, ok = _fused(discrete, True)(agents, buffers, bits, num, hp)
     _assert_close(actual, expected)
