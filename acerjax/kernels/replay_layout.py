@@ -286,3 +286,37 @@ def fused_replay_loop(
     )
     new_agents = jax.vmap(lambda f, a: unpack_agent(networks, f, a))(fused, agents)
     return new_agents, ok
+
+
+def fused_replay_one(
+    spec: FusedReplaySpec,
+    networks: AcerNetworks,
+    agent: AgentState,
+    buffer: ReplayBuffer,
+    bits: jax.Array,
+    num_replays: jax.Array,
+    hparams: AcerHParams,
+    settings: FixedPointSettings,
+    *,
+    interpret: bool = False,
+) -> tuple[AgentState, jax.Array]:
+    """:func:`fused_replay_loop` for one learner (unbatched), for use under ``vmap``.
+
+    The learner's replay loop runs per learner inside ``jax.vmap``; vmapping
+    a ``pallas_call`` adds a grid axis, so the batch is still one launch.
+    ``bits`` is ``[S, 2]``, ``num_replays`` a scalar; returns
+    ``(agent, ok)`` with ``ok`` a bool scalar.
+    """
+    batched = jax.tree.map(lambda x: x[None], (agent, buffer, bits, num_replays))
+    hp = jax.tree.map(lambda x: jnp.asarray(x)[None], hparams)
+    agents, ok = fused_replay_loop(
+        spec,
+        networks,
+        *batched[:2],
+        batched[2],
+        batched[3],
+        hp,
+        settings,
+        interpret=interpret,
+    )
+    return jax.tree.map(lambda x: x[0], agents), ok[0]

@@ -41,7 +41,11 @@ from acerjax.acer import (
 )
 from acerjax.acer.step_rules import FixedPointRule
 from acerjax.envs.base import BoxActions, DiscreteActions
-from acerjax.kernels.replay_layout import fused_replay_loop, make_spec
+from acerjax.kernels.replay_layout import (
+    fused_replay_loop,
+    fused_replay_one,
+    make_spec,
+)
 
 OBS, CAPACITY, K_MAX, STEPS = 3, 16, 5, 6
 SETTINGS = FixedPointSettings()
@@ -267,3 +271,24 @@ def test_non_finite_learner_is_flagged_alone():
         jax.tree.map(lambda x: x[healthy], actual),
         jax.tree.map(lambda x: x[healthy], expected),
     )
+
+
+def test_unbatched_drop_in_under_vmap_is_the_batched_call():
+    """The per-learner form (as the learner's vmapped replay loop calls it)."""
+    policy, nets = _problem(True, True)
+    spec = make_spec(
+        nets, policy, k_max=K_MAX, capacity=CAPACITY, num_steps=STEPS, block_rows=2
+    )
+
+    def one(agent, buffer, bits, num_replays, hp):
+        return fused_replay_one(
+            spec, nets, agent, buffer, bits, num_replays, hp, SETTINGS, interpret=True
+        )
+
+    agents, buffers, bits, hp = _inputs(True, True, seed=1)
+    num = jnp.array([STEPS, 3, 0], jnp.int32)
+    got, ok = jax.jit(jax.vmap(one))(agents, buffers, bits, num, hp)
+    expected, expected_ok = _fused(True, True)(agents, buffers, bits, num, hp)
+    assert ok.tolist() == expected_ok.tolist()
+    for a, e in zip(jax.tree.leaves(got), jax.tree.leaves(expected), strict=True):
+        np.testing.assert_array_equal(a, e)
