@@ -281,6 +281,16 @@ def flops_per_replay_step(spec, rows: float) -> tuple[float, int]:
     return window + gradients + 30 * params, params
 
 
+def _params(agents):
+    """The parameters and anchors (finite in a healthy learner)."""
+    return (
+        agents.actor_params,
+        agents.critic_params,
+        agents.actor_opt.anchor,
+        agents.critic_opt.anchor,
+    )
+
+
 def time_call(fn, args, repeats: int) -> float:
     """Best wall time over ``repeats`` calls, after one warm-up."""
     jax.block_until_ready(fn(*args))
@@ -293,14 +303,16 @@ def time_call(fn, args, repeats: int) -> float:
 
 
 def max_scaled_diff(a, b) -> float:
-    """max |a − b| / (1 + |b|) over the float leaves (inf == inf counts as 0)."""
-    worst = 0.0
+    """max |a − b| / (1 + |b|) over the float leaves; NaN if either has a NaN.
+
+    Equal values count as 0 (also +inf == +inf: n′ before the first period).
+    """
+    worst = jnp.float32(0.0)
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
         if jnp.issubdtype(x.dtype, jnp.floating):
-            same = x == y  # also +inf == +inf (n′ before the first period)
-            diff = jnp.where(same, 0.0, jnp.abs(x - y) / (1.0 + jnp.abs(y)))
-            worst = max(worst, float(jnp.max(diff)))
-    return worst
+            diff = jnp.where(x == y, 0.0, jnp.abs(x - y) / (1.0 + jnp.abs(y)))
+            worst = jnp.maximum(worst, jnp.max(diff))  # NaN propagates
+    return float(worst)
 
 
 def main() -> None:
@@ -384,6 +396,9 @@ def main() -> None:
                 got = timed(row, "fused_convert", fn, inputs, 1)
                 ref = one["xla"][0](*one["xla"][1])
                 row["max_scaled_diff"] = max_scaled_diff(got, ref)
+                row["xla_state_finite"] = bool(
+                    all(bool(jnp.all(jnp.isfinite(x))) for x in _params(ref))
+                )
             if "fused_s" in row:
                 flops, params = flops_per_replay_step(spec, rows_eval)
                 total = flops * sizes.comp_steps * n
