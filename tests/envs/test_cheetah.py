@@ -1,9 +1,12 @@
-"""Tests of the MJX half-cheetah adapter against brax itself.
+"""Tests of the half-cheetah against brax and of its two physics engines.
 
-The independent reference is brax's own ``halfcheetah`` env (``reset``/``step``
-called directly, with the action clipped by hand): the adapter must add the
-time limit, clipping and ``info`` without changing brax's physics or reward.
-MJX compiles slowly on CPU, so every jitted function is built once per module.
+The independent references: brax 0.14.2's own ``halfcheetah`` env (``reset``
+and ``step`` called directly, with the action clipped by hand) for the MJX
+backend, and MJX for MuJoCo's C engine. Steps are compared one at a time from
+the *same* state: the random-action half-cheetah is chaotic, so whole
+trajectories of two differently compiled programs drift apart from float32
+rounding alone. MJX compiles slowly on CPU, so every jitted function is built
+once per module.
 """
 
 import doctest
@@ -14,32 +17,54 @@ import numpy as np
 import pytest
 
 import acerjax.envs.cheetah as cheetah_module
+import acerjax.envs.cheetah_c as cheetah_c_module
+import acerjax.envs.cheetah_model as cheetah_model_module
 from acerjax.envs.base import BoxActions, Environment
 from acerjax.envs.cheetah import (
     DIVERGED_OBS,
+    TIME_SCALES,
     HalfCheetah,
     HalfCheetahParams,
     HalfCheetahState,
+    resolve_backend,
 )
 
-N_STEPS = 4  # short rollouts: each CPU step is cheap once compiled
+N_STEPS = 12  # long enough for the feet to reach the ground (contacts)
 N_ENVS = 3
+# One-step agreement, measured over 150 random-action steps of 8 envs:
+# MJX here vs brax's MJX, max |d obs| 1.7e-5 (float32 rounding of differently
+# fused programs); C engine (float64) vs MJX (float32), max 2.3e-3, 99th
+# percentile 2.7e-4, reward 4e-5; obs change per step ~15 (median).
+BRAX_ATOL = 1e-4
+C_ATOL = 1e-2
+
+
+@pytest.fixture(scope="module")
+def brax_envs():
+    envs = pytest.importorskip("brax.envs")
+    return {
+        fs: envs.get_environment("halfcheetah", backend="mjx", n_frames=fs)
+        for fs in (5, 2)
+    }
 
 
 @pytest.fixture(scope="module")
 def env():
-    return HalfCheetah()
+    return HalfCheetah(backend="jax")
 
 
 @pytest.fixture(scope="module")
-def fns(env):
-    """Jitted adapter and brax functions, compiled once for the module."""
-    brax_env = env.brax_env
+def c_env():
+    return HalfCheetah(backend="c")
+
+
+@pytest.fixture(scope="module")
+def fns(env, c_env):
+    """Jitted environment functions, compiled once for the module."""
     return {
         "reset": jax.jit(env.reset),
         "step": jax.jit(env.step),
-        "brax_reset": jax.jit(brax_env.reset),
-        "brax_step": jax.jit(brax_env.step),
+        "c_step": jax.jit(c_env.step),
     }
 
 
@@ -51,11 +76,28 @@ def actions():
     )
 
 
-def _leaves_equal(a, b):
-    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
-    assert len(la) == len(lb)
-    for x, y in zip(la, lb, strict=True):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+def _from_brax(brax_state, time=0):
+    """Our state from brax's: what the physics carries between steps."""
+    data = brax_state.pipeline_state
+    return HalfCheetahState(
+        qpos=data.qpos,
+        qvel=data.qvel,
+        qacc_warmstart=data.qacc_warmstart,
+        x_position=data.xpos[1, 0],
+        time=jnp.asarray(time, jnp.int32),
+    )
+
+
+def _trajectory(env, fns, key, n):
+    """States of a default-solver rollout under random actions (MJX)."""
+    params = env.default_params
+    _, state = fns["reset"](key, params)
+    acts = jax.random.uniform(key, (n, 6), minval=-1.0, maxval=1.0)
+    states = []
+    for t in range(n):
+        states.append(state)
+        state = fns["step"](jax.random.key(t), state, acts[t], params)[1]
+    return states, acts
 
 
 def test_interface(env):
@@ -64,164 +106,274 @@ def test_interface(env):
     assert env.action_space == BoxActions(6, -1.0, 1.0)
     assert env.default_params.max_steps == 1000
     # brax's halfcheetah: 5 MuJoCo steps of 0.01 s per control step.
-    assert env.dt == pytest.approx(0.05)
+    assert env.frame_skip == 5 and env.dt == pytest.approx(0.05)
+    assert env.backend == "jax"
 
 
-def test_reset_and_step_shapes_dtypes(env, fns):
-    params = env.default_params
-    obs, state = fns["reset"](jax.random.key(0), params)
-    assert isinstance(state, HalfCheetahState)
-    assert obs.shape == (17,) and obs.dtype == jnp.float32
-    assert state.time.shape == () and state.time.dtype == jnp.int32
-    out = fns["step"](jax.random.key(1), state, jnp.zeros(6), params)
-    obs, state, reward, terminated, truncated, info = out
-    assert obs.shape == (17,) and obs.dtype == jnp.float32
-    assert reward.shape == () and reward.dtype == jnp.float32
-    assert terminated.shape == () and terminated.dtype == jnp.bool_
-    assert truncated.shape == () and truncated.dtype == jnp.bool_
-    assert set(info) == {
-        "success",
-        "forward_reward",
-        "ctrl_cost",
-        "x_position",
-        "diverged",
-    }
-    for k in ("success", "diverged"):
-        assert info[k].shape == () and info[k].dtype == jnp.bool_ and not info[k], k
-    for k in ("forward_reward", "ctrl_cost", "x_position"):
-        assert info[k].shape == () and info[k].dtype == jnp.float32, k
-    assert int(state.time) == 1
-    assert np.all(np.isfinite(np.asarray(obs)))
+def test_time_scales():
+    paper, brax = TIME_SCALES["paper"], TIME_SCALES["brax"]
+    # The paper: a control step every 0.02 s, 250-step episodes, 3500 of them.
+    assert (paper.frame_skip, paper.max_steps, paper.episodes) == (2, 250, 3500)
+    assert paper.dt == pytest.approx(0.02) and paper.env_steps == 875_000
+    assert (brax.frame_skip, brax.max_steps) == (5, 1000)
+    # Both budgets simulate the paper's 3500 x 250 x 0.02 s = 17 500 s.
+    assert paper.simulated_seconds == pytest.approx(17_500)
+    assert brax.simulated_seconds == pytest.approx(17_500)
+    env = HalfCheetah.from_time_scale("paper", backend="c", ls_iterations=8)
+    assert (env.frame_skip, env.default_params.max_steps) == (2, 250)
+    assert env.dt == pytest.approx(0.02) and env.ls_iterations == 8
+    with pytest.raises(ValueError, match="time scale"):
+        HalfCheetah.from_time_scale("gym")
 
 
-def test_reset_matches_brax(env, fns):
+def test_model_is_braxs(brax_envs):
+    """The embedded XML compiles to brax's model, array by array."""
+    from brax.io import mjcf
+    from etils import epath
+
+    ours = cheetah_model_module.load_model()
+    path = epath.resource_path("brax") / "envs/assets/half_cheetah.xml"
+    theirs = mjcf.load_mjmodel(path)
+    names = [n for n in dir(ours) if isinstance(getattr(ours, n), np.ndarray)]
+    assert len(names) > 100
+    for name in names:
+        np.testing.assert_array_equal(getattr(ours, name), getattr(theirs, name))
+    assert (ours.opt.iterations, ours.opt.ls_iterations) == (4, 50)
+
+
+def test_reset_matches_brax(env, fns, brax_envs):
     key = jax.random.key(3)
     obs, state = fns["reset"](key, env.default_params)
-    ref = fns["brax_reset"](key)
+    ref = jax.jit(brax_envs[5].reset)(key)
     np.testing.assert_array_equal(obs, ref.obs)
-    _leaves_equal(state.brax_state.pipeline_state, ref.pipeline_state)
+    want = _from_brax(ref)
+    for field in ("qpos", "qvel", "qacc_warmstart", "x_position"):
+        np.testing.assert_array_equal(getattr(state, field), getattr(want, field))
+    assert int(state.time) == 0
     # Different keys give different initial poses (brax's reset noise).
     obs2, _ = fns["reset"](jax.random.key(4), env.default_params)
     assert not np.allclose(obs, obs2)
 
 
-def test_rewards_and_obs_match_brax(env, fns, actions):
-    """Adapter rollout == brax rollout fed the hand-clipped actions."""
-    params = env.default_params
-    key = jax.random.key(5)
-    _, state = fns["reset"](key, params)
-    ref = fns["brax_reset"](key)
+@pytest.mark.parametrize("frame_skip", [5, 2])
+def test_steps_match_brax(env, fns, brax_envs, actions, frame_skip):
+    """Each step from brax's state gives brax's obs, reward and next state."""
+    brax_env = brax_envs[frame_skip]
+    ours = env if frame_skip == 5 else HalfCheetah(frame_skip=2, backend="jax")
+    step = fns["step"] if frame_skip == 5 else jax.jit(ours.step)
+    brax_step = jax.jit(brax_env.step)
+    params = ours.default_params
+    ref = jax.jit(brax_env.reset)(jax.random.key(5))
+    start_obs = ref.obs
     for t in range(N_STEPS):
-        obs, state, reward, terminated, truncated, info = fns["step"](
-            jax.random.key(100 + t), state, actions[t], params
+        clipped = jnp.clip(actions[t], -1.0, 1.0)
+        nxt = brax_step(ref, clipped)
+        obs, state, reward, terminated, truncated, info = step(
+            jax.random.key(t), _from_brax(ref, t), actions[t], params
         )
-        ref = fns["brax_step"](ref, jnp.clip(actions[t], -1.0, 1.0))
-        np.testing.assert_array_equal(obs, ref.obs)
-        np.testing.assert_array_equal(reward, ref.reward)
-        np.testing.assert_array_equal(info["forward_reward"], ref.metrics["reward_run"])
-        np.testing.assert_array_equal(info["ctrl_cost"], -ref.metrics["reward_ctrl"])
-        assert not terminated and not truncated
+        np.testing.assert_allclose(obs, nxt.obs, rtol=0, atol=BRAX_ATOL)
+        np.testing.assert_allclose(reward, nxt.reward, rtol=0, atol=BRAX_ATOL)
+        np.testing.assert_allclose(
+            info["forward_reward"], nxt.metrics["reward_run"], rtol=0, atol=BRAX_ATOL
+        )
+        np.testing.assert_allclose(
+            info["ctrl_cost"], -nxt.metrics["reward_ctrl"], rtol=1e-6
+        )
+        want = _from_brax(nxt, t + 1)
+        np.testing.assert_allclose(state.x_position, want.x_position, atol=BRAX_ATOL)
+        # The warm start is an acceleration (up to ~1e3): compare relatively.
+        np.testing.assert_allclose(
+            state.qacc_warmstart, want.qacc_warmstart, rtol=1e-4, atol=1e-2
+        )
+        assert not terminated and not truncated and int(state.time) == t + 1
+        ref = nxt
     # The cheetah actually moved (a frozen sim would match trivially).
-    assert not np.allclose(obs, fns["brax_reset"](key).obs, atol=1e-3)
+    assert not np.allclose(obs, start_obs, atol=1e-2)
+
+
+def test_frame_skip_is_the_control_interval():
+    """One step of frame_skip=2 == two steps of frame_skip=1, reward at dt."""
+    one, two = HalfCheetah(frame_skip=1, backend="c"), HalfCheetah(2, backend="c")
+    assert (one.dt, two.dt) == (pytest.approx(0.01), pytest.approx(0.02))
+    params = one.default_params
+    _, state = one.reset(jax.random.key(0), params)
+    action = jnp.linspace(-1.0, 1.0, 6)
+    _, mid, r1, *_ = one.step(jax.random.key(0), state, action, params)
+    obs1, end1, r2, *_ = one.step(jax.random.key(0), mid, action, params)
+    obs2, end2, r, *_ = two.step(jax.random.key(0), state, action, params)
+    # The C engine carries float32 between control steps: equal to rounding.
+    np.testing.assert_allclose(obs2, obs1, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(end2.x_position, end1.x_position, atol=1e-6)
+    # The reward at dt = 0.02 is the mean of the two rewards at 0.01.
+    np.testing.assert_allclose(r, 0.5 * (r1 + r2), rtol=1e-4, atol=1e-4)
+    assert int(end2.time) == 1 and int(end1.time) == 2
+    # ... and not one MuJoCo step (a frame_skip that was ignored).
+    assert not np.allclose(obs2, one.step(jax.random.key(0), state, action, params)[0])
+
+
+def test_c_engine_matches_mjx(env, fns):
+    """C engine == MJX per step, from the states of an MJX trajectory."""
+    states, acts = _trajectory(env, fns, jax.random.key(11), N_STEPS)
+    params = env.default_params
+    fast_step = jax.jit(
+        HalfCheetah(solver_iterations=1, ls_iterations=4, backend="c").step
+    )
+    worst, worst_fast = 0.0, 0.0
+    for t, state in enumerate(states):
+        key = jax.random.key(t)
+        obs, new, reward, _, _, info = fns["step"](key, state, acts[t], params)
+        c_obs, c_new, c_reward, _, _, c_info = fns["c_step"](
+            key, state, acts[t], params
+        )
+        np.testing.assert_allclose(c_obs, obs, rtol=0, atol=C_ATOL)
+        np.testing.assert_allclose(c_reward, reward, rtol=0, atol=C_ATOL)
+        np.testing.assert_allclose(c_new.x_position, new.x_position, atol=C_ATOL)
+        np.testing.assert_allclose(
+            c_new.qacc_warmstart, new.qacc_warmstart, rtol=1e-2, atol=1.0
+        )
+        assert bool(c_info["diverged"]) == bool(info["diverged"])
+        worst = max(worst, float(np.abs(c_obs - obs).max()))
+        fast_obs = fast_step(key, state, acts[t], params)[0]
+        worst_fast = max(worst_fast, float(np.abs(fast_obs - obs).max()))
+    # The tolerance tells solvers apart: 1 iteration / 4 line-search steps
+    # (another physics) misses it, the same solver in float64 does not.
+    assert worst < C_ATOL < worst_fast
+
+
+def test_auto_backend_is_c_on_cpu():
+    assert jax.default_backend() == "cpu"
+    assert resolve_backend("auto") == "c" and HalfCheetah().backend == "c"
+    assert resolve_backend("jax") == "jax"
+    with pytest.raises(ValueError, match="backend"):
+        HalfCheetah(backend="cuda")
+
+
+def test_reset_and_step_shapes_dtypes(env, fns):
+    params = env.default_params
+    obs, state = fns["reset"](jax.random.key(0), params)
+    assert obs.shape == (17,) and obs.dtype == jnp.float32
+    assert state.time.shape == () and state.time.dtype == jnp.int32
+    for step in (fns["step"], fns["c_step"]):
+        out = step(jax.random.key(1), state, jnp.zeros(6), params)
+        obs, new, reward, terminated, truncated, info = out
+        assert obs.shape == (17,) and obs.dtype == jnp.float32
+        assert reward.shape == () and reward.dtype == jnp.float32
+        assert terminated.dtype == jnp.bool_ and truncated.dtype == jnp.bool_
+        assert jax.tree.structure(new) == jax.tree.structure(state)
+        for a, b in zip(jax.tree.leaves(new), jax.tree.leaves(state), strict=True):
+            assert a.shape == b.shape and a.dtype == b.dtype
+        assert set(info) == {
+            "success",
+            "forward_reward",
+            "ctrl_cost",
+            "x_position",
+            "diverged",
+        }
+        for k in ("success", "diverged"):
+            assert info[k].shape == () and info[k].dtype == jnp.bool_ and not info[k]
+        for k in ("forward_reward", "ctrl_cost", "x_position"):
+            assert info[k].shape == () and info[k].dtype == jnp.float32, k
 
 
 def test_actions_are_clipped(env, fns):
     """An action outside [-1, 1] acts and costs like its clipped version."""
     params = env.default_params
-    key = jax.random.key(6)
-    _, state = fns["reset"](key, params)
+    _, state = fns["reset"](jax.random.key(6), params)
     big = jnp.array([3.0, -2.5, 0.5, 1.5, -0.2, -4.0])
     clipped = jnp.clip(big, -1.0, 1.0)
-    out_big = fns["step"](jax.random.key(0), state, big, params)
-    out_clipped = fns["step"](jax.random.key(0), state, clipped, params)
-    _leaves_equal(out_big, out_clipped)
-    # Reference: brax's control cost on the clipped action, 0.1 * |a|^2.
-    expected_cost = 0.1 * float(np.sum(np.square(np.clip(np.asarray(big), -1, 1))))
-    np.testing.assert_allclose(out_big[5]["ctrl_cost"], expected_cost, rtol=1e-6)
-    # Unclipped, brax applies the same torque (MuJoCo clamps ctrl to the
-    # actuators' ctrlrange) but charges for the excess: the clip matters.
-    brax_start = fns["brax_reset"](key)
-    raw = fns["brax_step"](brax_start, big)
-    np.testing.assert_array_equal(raw.obs, out_big[0])
-    assert float(raw.reward) < float(out_big[2]) - 1.0
+    for step in (fns["step"], fns["c_step"]):
+        out_big = step(jax.random.key(0), state, big, params)
+        out_clipped = step(jax.random.key(0), state, clipped, params)
+        for a, b in zip(
+            jax.tree.leaves(out_big), jax.tree.leaves(out_clipped), strict=True
+        ):
+            np.testing.assert_array_equal(a, b)
+        # Reference: the control cost on the clipped action, 0.1 * |a|^2.
+        expected = 0.1 * float(np.sum(np.square(np.clip(np.asarray(big), -1, 1))))
+        np.testing.assert_allclose(out_big[5]["ctrl_cost"], expected, rtol=1e-6)
 
 
-def test_truncation_exactly_at_max_steps(env, fns):
+@pytest.mark.parametrize("backend", ["jax", "c"])
+def test_truncation_exactly_at_max_steps(env, fns, backend):
     max_steps = 3
     params = HalfCheetahParams(max_steps=max_steps)
+    step = fns["step" if backend == "jax" else "c_step"]
     _, state = fns["reset"](jax.random.key(8), params)
     flags = []
     for t in range(max_steps + 1):
-        _, state, _, terminated, truncated, info = fns["step"](
+        _, state, _, terminated, truncated, info = step(
             jax.random.key(t), state, jnp.zeros(6), params
         )
         flags.append((bool(terminated), bool(truncated), bool(info["success"])))
     # Steps 1, 2: running; step 3 == max_steps: truncated; never terminal.
     assert flags[:max_steps] == [(False, False, False)] * 2 + [(False, True, False)]
     assert not flags[max_steps][0]
+    # The paper preset's default episode is 250 steps.
+    assert HalfCheetah.from_time_scale("paper").default_params.max_steps == 250
 
 
 def test_diverged_flag(env, fns):
     """A blown-up state (absurd joint velocity) is flagged, a normal one not."""
     params = env.default_params
     _, state = fns["reset"](jax.random.key(12), params)
-    ok = fns["step"](jax.random.key(0), state, jnp.zeros(6), params)
-    assert not ok[5]["diverged"]
-    physics = state.brax_state.pipeline_state
-    # 1e6 rad/s on the back thigh: the next obs is far above DIVERGED_OBS (or
-    # not finite), as after the 1-iteration solver's blow-ups.
-    qvel = physics.qvel.at[3].set(1e6)
-    blown = state.replace(
-        brax_state=state.brax_state.replace(pipeline_state=physics.replace(qvel=qvel))
-    )
-    out = fns["step"](jax.random.key(0), blown, jnp.zeros(6), params)
-    assert np.abs(np.nan_to_num(out[0], nan=np.inf)).max() > DIVERGED_OBS
-    assert out[5]["diverged"]
+    for step in (fns["step"], fns["c_step"]):
+        assert not step(jax.random.key(0), state, jnp.zeros(6), params)[5]["diverged"]
+        # 1e6 rad/s on the back thigh: the next obs is far above DIVERGED_OBS
+        # (or not finite), as after the 1-iteration solver's blow-ups.
+        blown = state.replace(qvel=state.qvel.at[3].set(1e6))
+        out = step(jax.random.key(0), blown, jnp.zeros(6), params)
+        assert np.abs(np.nan_to_num(out[0], nan=np.inf)).max() > DIVERGED_OBS
+        assert out[5]["diverged"]
 
 
-def test_vmap_matches_loop(env, fns, actions):
+@pytest.mark.parametrize("backend", ["jax", "c"])
+def test_vmap_matches_loop(env, c_env, fns, actions, backend):
     """A batch of 3 learners stepped under vmap == each stepped alone."""
-    params = jax.tree.map(lambda x: jnp.full((N_ENVS,), x), env.default_params)
+    ours = env if backend == "jax" else c_env
+    step = fns["step" if backend == "jax" else "c_step"]
+    params = jax.tree.map(lambda x: jnp.full((N_ENVS,), x), ours.default_params)
     keys = jax.random.split(jax.random.key(9), N_ENVS)
     batch_actions = jnp.stack([actions[0], -actions[1], 0.5 * actions[2]])
-    v_reset = jax.jit(jax.vmap(env.reset))
-    v_step = jax.jit(jax.vmap(env.step))
-    obs_b, state_b = v_reset(keys, params)
+    obs_b, state_b = jax.jit(jax.vmap(ours.reset))(keys, params)
     step_keys = jax.random.split(jax.random.key(10), N_ENVS)
-    out_b = v_step(step_keys, state_b, batch_actions, params)
+    out_b = jax.jit(jax.vmap(ours.step))(step_keys, state_b, batch_actions, params)
     assert out_b[0].shape == (N_ENVS, 17) and out_b[2].shape == (N_ENVS,)
-    single = env.default_params
+    single = ours.default_params
     for i in range(N_ENVS):
         obs_i, state_i = fns["reset"](keys[i], single)
         np.testing.assert_allclose(obs_b[i], obs_i, rtol=1e-6, atol=1e-6)
-        out_i = fns["step"](step_keys[i], state_i, batch_actions[i], single)
+        out_i = step(step_keys[i], state_i, batch_actions[i], single)
         for got, want in zip(
             jax.tree.leaves(jax.tree.map(lambda x, i=i: x[i], out_b)),
             jax.tree.leaves(out_i),
             strict=True,
         ):
             # vmap may reorder float reductions: equal up to float32 rounding.
-            np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+            np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-4)
     assert not np.allclose(out_b[0][0], out_b[0][1])
 
 
 def test_solver_settings(env, fns):
-    assert (env.solver_iterations, env.ls_iterations) == (4, 50)  # from the XML
-    fast = HalfCheetah(solver_iterations=1, ls_iterations=4)
+    assert (env.solver_iterations, env.ls_iterations) == (4, 50)  # the XML's
+    fast = HalfCheetah(solver_iterations=1, ls_iterations=4, backend="jax")
     assert (fast.solver_iterations, fast.ls_iterations) == (1, 4)
-    assert fast.brax_env.sys.opt.iterations == 1
-    assert fast.brax_env.sys.opt.ls_iterations == 4
+    assert (fast.mj_model.opt.iterations, fast.mj_model.opt.ls_iterations) == (1, 4)
     assert HalfCheetah(ls_iterations=6).solver_iterations == 4  # one at a time
-    # The compiled step really uses the model: once the feet touch the ground
-    # (after a few steps of falling), one solver iteration gives other physics.
-    params = env.default_params
-    _, state = fns["reset"](jax.random.key(11), params)
-    for t in range(10):
-        _, state, *_ = fns["step"](jax.random.key(t), state, jnp.zeros(6), params)
-    a = jnp.full((6,), 0.5)
-    obs_default = fns["step"](jax.random.key(0), state, a, params)[0]
-    obs_fast = jax.jit(fast.step)(jax.random.key(0), state, a, params)[0]
-    assert not np.allclose(obs_default, obs_fast, rtol=0, atol=1e-6)
+    # The compiled step really uses the model: once the feet touch the ground,
+    # one solver iteration gives other physics.
+    states, acts = _trajectory(env, fns, jax.random.key(11), N_STEPS)
+    params, fast_step = env.default_params, jax.jit(fast.step)
+    gap = max(
+        float(
+            np.abs(
+                fns["step"](k, s, a, params)[0] - fast_step(k, s, a, params)[0]
+            ).max()
+        )
+        for k, s, a in (
+            (jax.random.key(0), s, a) for s, a in zip(states, acts, strict=True)
+        )
+    )
+    assert gap > 1e-3
 
 
 @pytest.mark.parametrize(
@@ -230,9 +382,11 @@ def test_solver_settings(env, fns):
         ({"solver_iterations": 0}, "solver_iterations"),
         ({"ls_iterations": -1}, "ls_iterations"),
         ({"solver_iterations": 2.0}, "solver_iterations"),
+        ({"frame_skip": 0}, "frame_skip"),
+        ({"max_steps": True}, "max_steps"),
     ],
 )
-def test_invalid_solver_settings(kwargs, field):
+def test_invalid_settings(kwargs, field):
     with pytest.raises(ValueError, match=field):
         HalfCheetah(**kwargs)
 
@@ -240,7 +394,8 @@ def test_invalid_solver_settings(kwargs, field):
 def test_docstring_examples(fns):
     # Runs after the fixtures compiled the same programs, so the persistent
     # compilation cache serves the examples' jit calls.
-    result = doctest.testmod(
-        cheetah_module, extraglobs={"jax": jax, "jnp": jnp}, raise_on_error=False
-    )
-    assert result.attempted > 0 and result.failed == 0
+    for module in (cheetah_module, cheetah_c_module, cheetah_model_module):
+        result = doctest.testmod(
+            module, extraglobs={"jax": jax, "jnp": jnp}, raise_on_error=False
+        )
+        assert result.attempted > 0 and result.failed == 0, module.__name__

@@ -1,0 +1,137 @@
+"""MuJoCo's C engine as a JAX function: ``mj_step`` behind ``jax.pure_callback``.
+
+Without an accelerator MJX is the slow way to run MuJoCo: XLA:CPU runs the
+constraint solver's fixed-size, branch-free arrays, while the C engine
+(``mujoco.mj_step``, float64) takes tens of microseconds per step of the
+half-cheetah. :class:`CEngine` runs it from inside ``jit``/``vmap``/``scan``:
+the host callback receives the whole batch at once (``vmap_method=
+"broadcast_all"``) and steps it in a loop over one ``mujoco.MjData``, on a
+thread of its own (calls from XLA's threads wait for it, one at a time).
+
+The state that crosses the callback is what ``mj_step`` reads: ``qpos``,
+``qvel`` and ``qacc_warmstart`` (the constraint solver's warm start, so that a
+step depends on the previous one exactly as in MJX and in C), plus the
+control. It is stored as float32 between control steps (MJX's precision);
+inside a control step the C engine works in float64.
+
+The callback is not differentiable and runs on the host: on a GPU every step
+would copy the batch to the host and back, so it is meant for CPU runs.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+# MuJoCo's checks for a blown-up state (mj_checkPos/Vel/Acc).
+_BLOWUP_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+)
+
+
+class CEngine:
+    """``frame_skip`` MuJoCo steps of a batch of states, from JAX.
+
+    Args:
+      model: the compiled model (its ``opt`` fields are the solver settings).
+      frame_skip: MuJoCo steps per call (``>= 1``).
+
+    Example:
+      >>> from acerjax.envs.cheetah_model import load_model
+      >>> engine = CEngine(load_model(), frame_skip=2)
+      >>> z = jnp.zeros(9)
+      >>> qpos, qvel, warm, x = jax.jit(engine.step)(z, z, z, jnp.ones(6))
+      >>> qpos.shape, qpos.dtype, x.shape, bool(qvel[3] != 0)
+      ((9,), dtype('float32'), (), True)
+    """
+
+    def __init__(self, model: mujoco.MjModel, frame_skip: int):
+        self._model = model
+        self._frame_skip = frame_skip
+        # mj_step overflows the small stacks of XLA's worker threads (it
+        # segfaulted there when MJX ran in the same program), so the steps
+        # run on one thread of ours, which also owns the only MjData.
+        self._worker = concurrent.futures.ThreadPoolExecutor(
+            1, thread_name_prefix="mujoco-c"
+        )
+        self._data = mujoco.MjData(model)
+
+    def _run_on_worker(self, *arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+        return self._worker.submit(self._host_step, *arrays).result()
+
+    def _host_step(self, qpos, qvel, warm, ctrl):
+        """NumPy ``[..., n]`` batches in, float32 ``[..., n]`` batches out."""
+        batch = qpos.shape[:-1]
+        qpos, qvel, warm, ctrl = (
+            np.asarray(a, np.float64).reshape(-1, a.shape[-1])
+            for a in (qpos, qvel, warm, ctrl)
+        )
+        out_qpos, out_qvel, out_warm = (np.empty_like(a) for a in (qpos, qvel, warm))
+        out_x = np.empty(len(qpos))
+        model, data = self._model, self._data
+        for i in range(len(qpos)):
+            # mj_step reads only these (plus zero applied forces and a time
+            # that does not enter the dynamics), so reusing one MjData for
+            # every state of the batch is exact.
+            data.qpos[:] = qpos[i]
+            data.qvel[:] = qvel[i]
+            data.qacc_warmstart[:] = warm[i]
+            data.ctrl[:] = ctrl[i]
+            for w in _BLOWUP_WARNINGS:
+                data.warning[w].number = 0
+            mujoco.mj_step(model, data, nstep=self._frame_skip)
+            if any(data.warning[w].number for w in _BLOWUP_WARNINGS):
+                # MuJoCo resets a state that blew up to qpos0 and carries on;
+                # MJX carries the NaNs/huge values on. Hand back NaN, as MJX
+                # would, so the environment's "diverged" flag sees it.
+                data.qpos[:] = data.qvel[:] = data.qacc_warmstart[:] = np.nan
+                data.xpos[1, 0] = np.nan
+            out_qpos[i], out_qvel[i] = data.qpos, data.qvel
+            out_warm[i] = data.qacc_warmstart
+            # xpos comes from the last step's forward pass, which precedes its
+            # integration: the torso's x one MuJoCo step before the end, as in
+            # MJX's data after mjx.step (the reward's reference point).
+            out_x[i] = data.xpos[1, 0]
+        outs = (out_qpos, out_qvel, out_warm)
+        outs = tuple(a.reshape(*batch, -1).astype(np.float32) for a in outs)
+        return (*outs, out_x.reshape(batch).astype(np.float32))
+
+    def step(
+        self,
+        qpos: jax.Array,
+        qvel: jax.Array,
+        qacc_warmstart: jax.Array,
+        ctrl: jax.Array,
+    ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+        """Advance ``frame_skip`` MuJoCo steps with a constant control.
+
+        Args:
+          qpos: ``[nq]`` positions.
+          qvel: ``[nv]`` velocities.
+          qacc_warmstart: ``[nv]`` the solver's warm start (the last step's
+            ``qacc``; zeros after a reset).
+          ctrl: ``[nu]`` controls (MuJoCo clamps them to ``ctrlrange``).
+
+        Returns:
+          ``(qpos [nq], qvel [nv], qacc_warmstart [nv], x ())`` float32: the
+          new state and the torso's x position at the last forward pass.
+        """
+        f32 = jnp.float32
+        result = (
+            jax.ShapeDtypeStruct(jnp.shape(qpos), f32),
+            jax.ShapeDtypeStruct(jnp.shape(qvel), f32),
+            jax.ShapeDtypeStruct(jnp.shape(qacc_warmstart), f32),
+            jax.ShapeDtypeStruct((), f32),
+        )
+        return jax.pure_callback(
+            self._run_on_worker,
+            result,
+            *(jnp.asarray(a, f32) for a in (qpos, qvel, qacc_warmstart, ctrl)),
+            vmap_method="broadcast_all",
+        )
