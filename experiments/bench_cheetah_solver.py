@@ -1,30 +1,40 @@
-"""Speed and physics fidelity of the MJX half-cheetah per constraint-solver setting.
+"""Speed and physics fidelity of the half-cheetah per physics backend and solver.
 
-For each solver setting (``opt.iterations``, ``opt.ls_iterations``):
+For each physics backend (``jax``: MJX's JAX implementation; ``warp``: MJX's
+MuJoCo Warp implementation, GPU only; ``c``: MuJoCo's C engine through
+``jax.pure_callback``) and constraint-solver setting (``opt.iterations``,
+``opt.ls_iterations``):
 
-* **speed**: time per batched env step at several batch sizes, ``T`` steps run
-  by ``lax.scan`` inside one ``jit`` (compile time reported apart);
-* **fidelity** against the default solver (4 iterations, 50 line-search
-  steps) on the same random action sequences from the same initial states:
-  the free-running episode (return, forward speed, how soon the observation
-  drifts away from the default's) and the one-step error (the setting's step
-  taken from the default trajectory's states, so chaos cannot amplify it).
+* **speed**: time per batched control step and per MuJoCo step (a control
+  step is ``frame_skip`` of them) at several batch sizes, ``T`` steps run by
+  ``lax.scan`` inside one ``jit`` (compile time reported apart);
+* **fidelity** against the same backend's default solver (4 iterations, 50
+  line-search steps) on the same random action sequences from the same
+  initial states: the episode return and reward per step (so blow-ups show),
+  how soon the observation drifts away from the default's, and the one-step
+  error (the setting's step taken from the default trajectory's states, so
+  chaos cannot amplify it).
 
 The half-cheetah under random actions is chaotic, so free-running trajectories
 of *any* two programs drift apart eventually; the row ``default+noise`` (the
 default solver, actions perturbed by ``--noise``) shows that floor.
 
-Usage (CPU, short)::
+Rows are printed and written to ``--json`` as they are measured; rows that
+would start after ``--deadline-s`` are skipped (listed in the JSON).
 
-    python experiments/bench_cheetah_solver.py --steps 20 --episodes 4
+Usage (CPU: MJX against the C engine at the paper's time scale)::
 
-GPU: the same command without flags (200-step timing, 16 episodes of 1000).
+    python experiments/bench_cheetah_solver.py --backends jax c \\
+        --settings default 4,8 --batches 1 10 50 --steps 50 --episodes 0
+
+GPU: ``scripts/gpu_cheetah_bench.sh`` (both XLA command-buffer settings).
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime
+import importlib.util
 import json
 import platform
 import time
@@ -33,7 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from acerjax.envs.cheetah import HalfCheetah
+from acerjax.envs.cheetah import TIME_SCALES, HalfCheetah
 
 DEFAULT = "default"
 DRIFT_THRESHOLD = 0.1  # max |obs - obs_default| counted as "diverged"
@@ -45,6 +55,16 @@ def parse_setting(text: str) -> tuple[int | None, int | None]:
         return None, None
     iterations, ls = text.split(",")
     return int(iterations), int(ls)
+
+
+def make_env(args: argparse.Namespace, backend: str, setting: str) -> HalfCheetah:
+    iterations, ls = parse_setting(setting)
+    return HalfCheetah.from_time_scale(
+        args.time_scale,
+        solver_iterations=iterations,
+        ls_iterations=ls,
+        backend=backend,
+    )
 
 
 def make_rollout(env: HalfCheetah):
@@ -64,7 +84,7 @@ def make_rollout(env: HalfCheetah):
 
 
 def time_setting(env: HalfCheetah, batch: int, steps: int, repeats: int) -> dict:
-    """Compile time and best-of-``repeats`` seconds per batched step."""
+    """Compile time and best-of-``repeats`` ms per control and MuJoCo step."""
     key_reset, key_act = jax.random.split(jax.random.key(0))
     keys = jax.random.split(key_reset, batch)
     params = jax.tree.map(lambda x: jnp.full((batch,), x), env.default_params)
@@ -79,7 +99,12 @@ def time_setting(env: HalfCheetah, batch: int, steps: int, repeats: int) -> dict
         t0 = time.perf_counter()
         jax.block_until_ready(rollout(keys, state, actions))
         best = min(best, time.perf_counter() - t0)
-    return {"compile_s": compile_s, "step_ms": 1e3 * best / steps}
+    step_ms = 1e3 * best / steps
+    return {
+        "compile_s": compile_s,
+        "step_ms": step_ms,
+        "mujoco_step_ms": step_ms / env.frame_skip,
+    }
 
 
 def make_fidelity(env: HalfCheetah, ref: HalfCheetah):
@@ -159,88 +184,133 @@ def summarise_fidelity(out: dict) -> dict:
     }
 
 
-def run_speed(envs: dict[str, HalfCheetah], args: argparse.Namespace) -> dict:
-    """Time every setting at every batch size; print one row per setting."""
-    print("\nspeed: ms per batched env step (compile s)")
-    print(
-        f"{'setting':>10} {'iter':>4} {'ls':>3} "
-        + " ".join(f"{'B=' + str(b):>16}" for b in args.batches)
-    )
-    results = {}
-    for name, env in envs.items():
-        row = {b: time_setting(env, b, args.steps, args.repeats) for b in args.batches}
-        results[name] = row
-        cells = " ".join(
-            f"{r['step_ms']:8.3f} ({r['compile_s']:4.0f}s)" for r in row.values()
-        )
-        it, ls = env.solver_iterations, env.ls_iterations
-        print(f"{name:>10} {it:>4} {ls:>3} {cells}", flush=True)
-    return results
+def _row_writer(args: argparse.Namespace, results: dict):
+    """Writes the results JSON after every row (a killed run keeps its rows)."""
+
+    def write() -> None:
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(results, f, indent=1, default=str)
+
+    return write
 
 
-def run_fidelity(envs: dict[str, HalfCheetah], args: argparse.Namespace) -> dict:
+def _past_deadline(args: argparse.Namespace, t_start: float) -> bool:
+    return args.deadline_s > 0 and time.perf_counter() - t_start > args.deadline_s
+
+
+def run_speed(args, results, write, t_start) -> None:
+    """Time every (backend, setting) at every batch size, row by row."""
+    print("\nspeed: ms per MuJoCo step [per control step] (compile s)")
+    print(f"{'backend':>8} {'setting':>8} {'B':>4} {'MuJoCo':>9} {'control':>9}")
+    for backend in args.backends:
+        for setting in args.settings:
+            env = make_env(args, backend, setting)
+            for batch in args.batches:
+                name = f"{backend}/{setting}/B={batch}"
+                if _past_deadline(args, t_start):
+                    results["skipped"].append("speed " + name)
+                    continue
+                row = time_setting(env, batch, args.steps, args.repeats)
+                row |= {"backend": backend, "setting": setting, "batch": batch}
+                row |= {
+                    "iterations": env.solver_iterations,
+                    "ls_iterations": env.ls_iterations,
+                }
+                results["speed"].append(row)
+                write()
+                print(
+                    f"{backend:>8} {setting:>8} {batch:>4} "
+                    f"{row['mujoco_step_ms']:9.4f} {row['step_ms']:9.4f} "
+                    f"({row['compile_s']:.0f} s)",
+                    flush=True,
+                )
+
+
+def run_fidelity(args, results, write, t_start) -> None:
     """Compare every non-default setting (and a noisy default) with the default."""
-    ref = HalfCheetah()
     key_reset, key_act, key_noise = jax.random.split(jax.random.key(1), 3)
     keys = jax.random.split(key_reset, args.episodes)
-    shape = (args.episode, args.episodes, 6)
+    episode = args.episode or TIME_SCALES[args.time_scale].max_steps
+    shape = (episode, args.episodes, 6)
     actions = jax.random.uniform(key_act, shape, minval=-1.0, maxval=1.0)
     noisy = actions + args.noise * jax.random.normal(key_noise, shape)
-    rows = {n: (e, actions) for n, e in envs.items() if n != DEFAULT}
-    rows["default+noise"] = (ref, noisy)
     print(
-        f"\nfidelity vs default: {args.episodes} episodes x {args.episode} "
+        f"\nfidelity vs default: {args.episodes} episodes x {episode} "
         "steps of uniform random actions (means over episodes)"
     )
-    cols = ("blown", "return", "std", "|dR|", "speed", "std", "|dv|", "drift@")
+    cols = ("blown", "return", "std", "|dR|", "r/step", "speed", "|dv|", "drift@")
     cols += ("1-step",)
-    print(f"{'setting':>14} " + " ".join(f"{c:>9}" for c in cols))
-    results = {}
-    for name, (env, alt) in rows.items():
-        r = summarise_fidelity(make_fidelity(env, ref)(keys, actions, alt))
-        if not results:  # the reference's own episodes, once
-            results[DEFAULT] = {
-                k: r["ref_" + k] for k in ("return", "return_std", "speed", "speed_std")
-            }
+    print(f"{'backend':>8} {'setting':>14} " + " ".join(f"{c:>9}" for c in cols))
+    for backend in args.backends:
+        ref = make_env(args, backend, DEFAULT)
+        rows = {s: (make_env(args, backend, s), actions) for s in args.settings}
+        rows.pop(DEFAULT, None)
+        rows["default+noise"] = (ref, noisy)
+        for name, (env, alt) in rows.items():
+            if _past_deadline(args, t_start):
+                results["skipped"].append(f"fidelity {backend}/{name}")
+                continue
+            r = summarise_fidelity(make_fidelity(env, ref)(keys, actions, alt))
+            r |= {"backend": backend, "setting": name, "episode_steps": episode}
+            r["reward_per_step"] = r["return"] / episode
+            r["ref_reward_per_step"] = r["ref_return"] / episode
+            results["fidelity"].append(r)
+            write()
             print(
-                f"{DEFAULT:>14} {0:9d} {r['ref_return']:9.2f} "
-                f"{r['ref_return_std']:9.2f} {'':>9} {r['ref_speed']:9.3f} "
-                f"{r['ref_speed_std']:9.3f}"
+                f"{backend:>8} {name:>14} {r['diverged_episodes']:9d} "
+                f"{r['return']:9.2f} {r['return_std']:9.2f} "
+                f"{r['abs_return_diff']:9.2f} {r['reward_per_step']:9.3f} "
+                f"{r['speed']:9.3f} {r['abs_speed_diff']:9.3f} "
+                f"{r['drift_step_median']:9.0f} {r['one_step_rel']:9.2e}  "
+                f"(default: return {r['ref_return']:.2f}, "
+                f"speed {r['ref_speed']:.3f})",
+                flush=True,
             )
-        results[name] = r
-        print(
-            f"{name:>14} {r['diverged_episodes']:9d} "
-            f"{r['return']:9.2f} {r['return_std']:9.2f} "
-            f"{r['abs_return_diff']:9.2f} {r['speed']:9.3f} {r['speed_std']:9.3f} "
-            f"{r['abs_speed_diff']:9.3f} {r['drift_step_median']:9.0f} "
-            f"{r['one_step_rel']:9.2e}",
-            flush=True,
-        )
     legend = (
-        "blown: episodes whose physics blew up (info['diverged']), left out below;",
-        "std: over episodes; |dR|: mean |return - default's|;",
-        "speed: mean forward velocity (m/s); |dv|: mean |v - v_default| per step;",
-        f"drift@: median first step with max|obs - obs_default| > {DRIFT_THRESHOLD};",
-        "1-step: mean one-step error from the default's states / mean obs change.",
+        "blown: episodes whose physics blew up (info['diverged']), left out;",
+        "std: over episodes; |dR|: mean |return - default's|; r/step: return",
+        "per control step; speed: mean forward velocity (m/s); |dv|: mean",
+        "|v - v_default| per step; drift@: median first step with max|obs -",
+        f"obs_default| > {DRIFT_THRESHOLD}; 1-step: mean one-step error from the",
+        "default's states / mean obs change.",
     )
     print("\n".join(legend))
-    return results
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--settings", nargs="+", default=[DEFAULT, "1,4", "2,6", "4,8"])
+    parser.add_argument("--time-scale", choices=sorted(TIME_SCALES), default="paper")
     parser.add_argument(
-        "--batches", nargs="*", type=int, default=[1, 10, 100], help="none: no timing"
+        "--backends",
+        nargs="+",
+        default=["jax"],
+        choices=("jax", "warp", "c"),
+        help="warp is dropped (and noted) where warp-lang is not installed",
+    )
+    parser.add_argument("--settings", nargs="+", default=[DEFAULT, "4,8", "1,4"])
+    parser.add_argument(
+        "--batches",
+        nargs="*",
+        type=int,
+        default=[1, 10, 50, 100],
+        help="none: no timing",
     )
     parser.add_argument("--steps", type=int, default=200, help="timed scan length")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--episode", type=int, default=1000, help="fidelity length")
+    parser.add_argument(
+        "--episode", type=int, default=0, help="fidelity length (0: the time scale's)"
+    )
     parser.add_argument("--episodes", type=int, default=16, help="0: no fidelity")
     parser.add_argument("--noise", type=float, default=1e-4, help="action noise")
+    parser.add_argument(
+        "--deadline-s", type=float, default=0.0, help="skip rows after this (0: none)"
+    )
+    parser.add_argument("--label", default="", help="free text kept in the JSON")
     parser.add_argument("--cache", default=".jax_cache", help="'' disables")
     parser.add_argument("--json", default=None, help="write results here")
     args = parser.parse_args()
+    t_start = time.perf_counter()
     if args.cache:
         # Reruns on the same machine then skip MJX's long compiles.
         jax.config.update("jax_compilation_cache_dir", args.cache)
@@ -252,19 +322,23 @@ def main() -> None:
         "jax": jax.__version__,
         "device": f"{device.platform}: {device.device_kind}",
         "host": platform.node(),
+        "time_scale": vars(TIME_SCALES[args.time_scale]),
         "args": vars(args),
     }
+    results = {"header": header, "speed": [], "fidelity": [], "skipped": []}
+    if "warp" in args.backends and importlib.util.find_spec("warp") is None:
+        args.backends = [b for b in args.backends if b != "warp"]
+        results["skipped"].append("backend warp: warp-lang is not installed")
     print(json.dumps(header))
-    envs = {s: HalfCheetah(*parse_setting(s)) for s in args.settings}
-    results = {"header": header, "speed": {}, "fidelity": {}}
+    write = _row_writer(args, results)
+    write()
     if args.batches:
-        results["speed"] = run_speed(envs, args)
+        run_speed(args, results, write, t_start)
     if args.episodes > 0:
-        results["fidelity"] = run_fidelity(envs, args)
-
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=1, default=str)
+        run_fidelity(args, results, write, t_start)
+    if results["skipped"]:
+        print("skipped:", "; ".join(results["skipped"]))
+    write()
 
 
 if __name__ == "__main__":

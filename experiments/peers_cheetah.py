@@ -1,9 +1,12 @@
-"""Brax's own PPO and SAC on our MJX half-cheetah, next to the fixed-point learner.
+"""Brax's own PPO and SAC on our half-cheetah, next to the fixed-point learner.
 
 Runs ``brax.training.agents.ppo.train`` / ``sac.train`` on exactly the
 environment ``experiments/cheetah.py`` gives our learner:
-``HalfCheetah(solver_iterations=4, ls_iterations=8).brax_env`` (brax
-``halfcheetah``, MJX backend, 1000-step episodes), and records brax's
+``HalfCheetah.from_time_scale(T, solver_iterations=4, ls_iterations=8)``
+behind brax's ``Env`` interface (``acerjax.peers.BraxHalfCheetah``; brax's
+``halfcheetah`` model, observation and reward; ``--time-scale brax``: 0.05 s,
+1000-step episodes, ``paper``: 0.02 s, 250-step episodes, which sets brax's
+``episode_length``; ``--backend``: MJX or the C engine), and records brax's
 evaluation return (``eval/episode_reward`` and its std over
 ``num_eval_envs`` episodes) against environment steps and wall clock at each
 of ``num_evals`` points. brax 0.14.2 calls ``jax.device_put_replicated``, gone
@@ -67,6 +70,7 @@ import json
 import pathlib
 import sys
 
+from acerjax.envs.cheetah import BACKENDS, TIME_SCALES
 from acerjax.peers import (
     METHODS,
     PeerRun,
@@ -119,6 +123,10 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--solver-iterations", type=int, default=4)
     p.add_argument("--ls-iterations", type=int, default=8)
+    p.add_argument("--time-scale", choices=sorted(TIME_SCALES), default="brax")
+    p.add_argument(
+        "--backend", choices=BACKENDS, default="auto", help="auto: C engine on CPU"
+    )
     p.add_argument(
         "--time-budget-s",
         type=float,
@@ -170,10 +178,14 @@ def main(argv: list[str] | None = None) -> None:
             overrides[key] = getattr(args, flag)
     budget = args.time_budget_s if args.time_budget_s > 0 else None
     command = [sys.executable, *sys.argv] if argv is None else ["main", *argv]
+    # The episode is the time scale's unless --set episode_length=... says.
+    overrides.setdefault("episode_length", TIME_SCALES[args.time_scale].max_steps)
     methods = METHODS if args.method == "both" else (args.method,)
     for method in methods:
         hp = peer_hyperparameters(method, size=args.size, overrides=overrides)
-        env = brax_cheetah(args.solver_iterations, args.ls_iterations)
+        env = brax_cheetah(
+            args.solver_iterations, args.ls_iterations, args.time_scale, args.backend
+        )
         seed = int(hp["seed"])
         # An entry before training, so a killed run still says what it was.
         pending = PeerRun(method, seed, (), dict(hp), env_settings(env), False, 0.0)

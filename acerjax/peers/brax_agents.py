@@ -1,12 +1,12 @@
-"""Brax's own PPO and SAC on the acerjax MJX half-cheetah, recording eval curves.
+"""Brax's own PPO and SAC on the acerjax half-cheetah, recording eval curves.
 
-The environment is the one our learner steps: ``HalfCheetah(solver_iterations,
-ls_iterations).brax_env`` from :mod:`acerjax.envs.cheetah`, i.e. brax's
-``halfcheetah`` on the ``mjx`` backend with the same ``opt.iterations`` /
-``opt.ls_iterations``, wrapped by brax's training wrappers (1000-step episodes,
-auto-reset). Brax's policies are tanh-squashed Gaussians, so their actions are
-already in [-1, 1] and the adapter's action clipping (which the brax env lacks)
-changes nothing.
+The environment is the one our learner steps: :class:`BraxHalfCheetah` puts
+brax's ``Env`` interface on :class:`acerjax.envs.cheetah.HalfCheetah` (brax's
+``halfcheetah`` model, observation and reward, on MJX or MuJoCo's C engine),
+with the same time scale and ``opt.iterations`` / ``opt.ls_iterations``;
+brax's training wrappers add the episode limit (``episode_length``) and the
+auto-reset. Brax's policies are tanh-squashed Gaussians, so their actions are
+already in [-1, 1] and the environment's action clipping changes nothing.
 
 Hyperparameters (:data:`PUBLISHED`):
 
@@ -35,6 +35,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 from brax import envs as brax_envs
 from brax.training.agents.ppo import networks as ppo_networks
 from brax.training.agents.ppo import train as ppo_train
@@ -195,39 +196,97 @@ def peer_hyperparameters(
     return hp
 
 
-class TracedObservationSize(brax_envs.Wrapper):
-    """A brax env whose ``observation_size`` comes from tracing ``reset``.
+class BraxHalfCheetah(brax_envs.Env):
+    """:class:`acerjax.envs.cheetah.HalfCheetah` behind brax's ``Env`` interface.
 
-    brax's ``PipelineEnv.observation_size`` runs ``reset`` eagerly, op by op,
-    to read the observation's shape: about a minute for the MJX half-cheetah
-    on a 2-core CPU, and SAC's ``train`` asks for it. ``jax.eval_shape`` gives
-    the same number without running anything. ``reset``, ``step`` and every
-    attribute pass straight through to the wrapped env.
+    ``State.pipeline_state`` is the half-cheetah's state; ``done`` is its
+    ``terminated`` (never); the time limit is brax's ``EpisodeWrapper``'s
+    (``episode_length``). ``metrics`` are brax's halfcheetah's.
+
+    Args:
+      env: the half-cheetah to wrap.
     """
+
+    def __init__(self, env):
+        self._env = env
+        self._params = env.default_params
+
+    @property
+    def cheetah(self):
+        """The wrapped :class:`acerjax.envs.cheetah.HalfCheetah`."""
+        return self._env
+
+    def reset(self, rng: jax.Array) -> brax_envs.State:
+        obs, state = self._env.reset(rng, self._params)
+        zero = jnp.zeros(())
+        metrics = dict.fromkeys(
+            ("x_position", "x_velocity", "reward_ctrl", "reward_run"), zero
+        )
+        return brax_envs.State(state, obs, zero, zero, metrics)
+
+    def step(self, state: brax_envs.State, action: jax.Array) -> brax_envs.State:
+        obs, new, reward, terminated, _, info = self._env.step(
+            jax.random.key(0), state.pipeline_state, action, self._params
+        )
+        metrics = {
+            **state.metrics,
+            "x_position": info["x_position"],
+            "x_velocity": info["forward_reward"],
+            "reward_run": info["forward_reward"],
+            "reward_ctrl": -info["ctrl_cost"],
+        }
+        return state.replace(
+            pipeline_state=new,
+            obs=obs,
+            reward=reward,
+            done=terminated.astype(reward.dtype),
+            metrics=metrics,
+        )
 
     @property
     def observation_size(self) -> int:
-        state = jax.eval_shape(self.env.reset, jax.random.PRNGKey(0))
-        return int(state.obs.shape[-1])
+        return self._env.observation_size
+
+    @property
+    def action_size(self) -> int:
+        return self._env.action_space.dim
+
+    @property
+    def backend(self) -> str:
+        return self._env.backend
+
+    @property
+    def dt(self) -> float:
+        return self._env.dt
 
 
 def brax_cheetah(
-    solver_iterations: int = 4, ls_iterations: int = 8
-) -> TracedObservationSize:
-    """Our learner's MJX half-cheetah as a brax env (same solver settings).
+    solver_iterations: int = 4,
+    ls_iterations: int = 8,
+    time_scale: str = "brax",
+    backend: str = "auto",
+) -> BraxHalfCheetah:
+    """Our learner's half-cheetah as a brax env (same solver and time scale).
 
     Args:
-      solver_iterations: MJX ``opt.iterations`` (the sweep's default 4).
-      ls_iterations: MJX ``opt.ls_iterations`` (the sweep's default 8).
+      solver_iterations: ``opt.iterations`` (the sweep's default 4).
+      ls_iterations: ``opt.ls_iterations`` (the sweep's default 8).
+      time_scale: a :data:`acerjax.envs.cheetah.TIME_SCALES` name.
+      backend: the physics backend (``"auto"``: C engine on the CPU).
 
     Returns:
-      ``HalfCheetah(solver_iterations, ls_iterations).brax_env`` in
-      :class:`TracedObservationSize`.
+      ``HalfCheetah.from_time_scale(...)`` in :class:`BraxHalfCheetah`.
     """
     from acerjax.envs.cheetah import HalfCheetah  # loads MuJoCo: on demand
 
-    env = HalfCheetah(solver_iterations=solver_iterations, ls_iterations=ls_iterations)
-    return TracedObservationSize(env.brax_env)
+    return BraxHalfCheetah(
+        HalfCheetah.from_time_scale(
+            time_scale,
+            solver_iterations=solver_iterations,
+            ls_iterations=ls_iterations,
+            backend=backend,
+        )
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -356,22 +415,18 @@ class PeerRun:
     total_wall_clock_s: float
 
 
-def env_settings(env: brax_envs.Env) -> dict[str, Any]:
-    """The brax env's identity and solver settings, for the results JSON.
-
-    ``observation_size`` runs brax's eager reset unless ``env`` is a
-    :class:`TracedObservationSize` (as :func:`brax_cheetah`'s is).
-    """
-    opt = env.sys.opt
+def env_settings(env: BraxHalfCheetah) -> dict[str, Any]:
+    """The environment's identity and settings, for the results JSON."""
+    cheetah = env.cheetah
     return {
         "name": "halfcheetah",
-        "backend": env.backend,
-        "solver_iterations": int(opt.iterations),
-        "ls_iterations": int(opt.ls_iterations),
-        "dt": float(env.dt),
-        "observation_size": int(env.observation_size),
-        "action_size": int(env.action_size),
-        "brax_class": type(env.unwrapped).__name__,
+        "backend": cheetah.backend,
+        "solver_iterations": cheetah.solver_iterations,
+        "ls_iterations": cheetah.ls_iterations,
+        "frame_skip": cheetah.frame_skip,
+        "dt": cheetah.dt,
+        "observation_size": env.observation_size,
+        "action_size": env.action_size,
     }
 
 

@@ -1,9 +1,9 @@
-"""brax PPO/SAC on our MJX half-cheetah: shim, hyperparameters, results, script.
+"""brax PPO/SAC on our half-cheetah: shim, hyperparameters, results, script.
 
 The end-to-end tests run ``experiments/peers_cheetah.py --size tiny`` (a few
 hundred environment steps, tiny networks) on the real environment, with the
-solver settings of our sweep; nearly all of their time is XLA compilation of
-the batched MJX step.
+solver settings of our sweep (on the CPU: MuJoCo's C engine); most of their
+time is XLA compilation of brax's training programs.
 """
 
 from __future__ import annotations
@@ -258,10 +258,31 @@ def test_brax_env_has_our_solver_settings():
     env = brax_cheetah(solver_iterations=4, ls_iterations=8)
     s = env_settings(env)
     assert (s["solver_iterations"], s["ls_iterations"]) == (4, 8)
-    assert (s["backend"], s["observation_size"], s["action_size"]) == ("mjx", 17, 6)
-    assert s["dt"] == pytest.approx(0.05)
-    other = brax_cheetah(solver_iterations=2, ls_iterations=3).sys.opt
-    assert (other.iterations, other.ls_iterations) == (2, 3)
+    assert (s["backend"], s["observation_size"], s["action_size"]) == ("c", 17, 6)
+    assert s["dt"] == pytest.approx(0.05) and s["frame_skip"] == 5
+    other = brax_cheetah(solver_iterations=2, ls_iterations=3, time_scale="paper")
+    opt = other.cheetah.mj_model.opt
+    assert (opt.iterations, opt.ls_iterations) == (2, 3)
+    assert env_settings(other)["dt"] == pytest.approx(0.02)
+
+
+def test_brax_env_steps_our_cheetah():
+    """brax's interface over our env: same obs and reward, brax's metrics."""
+    env = brax_cheetah(time_scale="paper")
+    cheetah, params = env.cheetah, env.cheetah.default_params
+    key = jax.random.PRNGKey(3)  # brax's trainers hand raw keys
+    state = env.reset(key)
+    obs, ours = cheetah.reset(key, params)
+    np.testing.assert_array_equal(state.obs, obs)
+    action = jnp.linspace(-1.0, 1.0, 6)
+    nxt = env.step(state, action)
+    obs, ours, reward, *_, info = cheetah.step(key, ours, action, params)
+    np.testing.assert_array_equal(nxt.obs, obs)
+    np.testing.assert_array_equal(nxt.reward, reward)
+    assert float(nxt.done) == 0.0
+    assert float(nxt.metrics["reward_run"]) == float(info["forward_reward"])
+    assert float(nxt.metrics["reward_ctrl"]) == -float(info["ctrl_cost"])
+    assert not np.allclose(nxt.obs, state.obs)
 
 
 # --- the script, end to end, on the real environment --------------------------
