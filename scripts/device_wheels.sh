@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
 # Download into .whl/ the wheels the GPU machine needs to run MuJoCo/MJX/Brax.
+# (The half-cheetah needs mujoco and mujoco-mjx only; brax is for the peers.)
 #
 # The GPU image has Python 3.12 with jax/jaxlib (GPU), flax, optax,
 # orbax-checkpoint, chex, numpy, scipy and matplotlib, and so also what those
@@ -8,6 +9,10 @@
 # the rest of their requirements, listed below with the versions tested in our
 # .venv. Never add jax, jaxlib, numpy, flax or optax here: a wheel in .whl/
 # shadows the image's GPU build (scripts/device_setup.sh puts .whl/ first).
+#
+# Not here: warp-lang (MJX's impl="warp"; mujoco-mjx[warp] pins 1.18.0). Its
+# manylinux wheel is 149 MB (warp.so alone 110 MB compressed), more than the
+# 64 MiB a device call can carry, so the GPU benchmark skips impl="warp".
 #
 # Usage (from the repo root, with network): bash scripts/device_wheels.sh
 # It replaces .whl/ (git-ignored), then checks that every Requires-Dist of
