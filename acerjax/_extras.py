@@ -20,6 +20,8 @@ INSTALL_HINT = "pip install 'acerjax[mjx]'"
 # Modules whose import needs the extra → what the user asked for.
 _GUARDED_MODULES = {
     "acerjax.envs.cheetah": "the MJX half-cheetah (acerjax.envs.cheetah)",
+    "acerjax.envs.cheetah_c": "the half-cheetah's C engine (acerjax.envs.cheetah_c)",
+    "acerjax.envs.cheetah_model": "the half-cheetah model (acerjax.envs.cheetah_model)",
     "acerjax.peers": "the Brax peers (acerjax.peers)",
 }
 

@@ -29,6 +29,8 @@ COVERED_ELSEWHERE = {
     "acerjax.acer.sweep": "tests/acer/test_acer_doctests.py",
     "acerjax.envs.wrappers": "tests/acer/test_acer_doctests.py",
     "acerjax.envs.cheetah": "tests/envs/test_cheetah.py",
+    "acerjax.envs.cheetah_c": "tests/envs/test_cheetah.py",
+    "acerjax.envs.cheetah_model": "tests/envs/test_cheetah.py",
     "acerjax.envs.octopus.env": "tests/envs/test_octopus_env.py",
     "acerjax.envs.octopus.physics": "tests/envs/test_octopus_env.py",
     "acerjax.experiment.checkpoint": "tests/experiment/test_experiment_doctests.py",
