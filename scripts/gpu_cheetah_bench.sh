@@ -32,6 +32,10 @@ run_stage() {
   shift 3
   local left=$((DEADLINE - (SECONDS - start)))
   local budget=$((left * share / 100))
+  if [ "$budget" -lt 20 ]; then
+    echo "== $name: skipped, ${left} s left"
+    return
+  fi
   echo "== $name: XLA_FLAGS='$flags', ${budget} s of ${left} s left"
   XLA_FLAGS="$flags" timeout $((budget + 60)) python experiments/bench_cheetah_solver.py \
     --time-scale paper --backends jax warp --settings default 4,8 1,4 \
