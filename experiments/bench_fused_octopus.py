@@ -10,16 +10,15 @@ arms (fixed random activations), dispatched asynchronously and synchronised
 once, best of ``--repeats``; ``us_per_step`` = time / steps. The XLA reference
 is ``vmap(physics_step)`` (default ``substep_unroll``); the fused kernel is
 ``vmap(octopus_step)`` with its default launch settings and, at the batches of
-``--sweep-batches``, the settings of ``--sweep`` (``block_arms x num_warps``,
-optionally ``:registers`` or ``:memory`` for the neighbour access). Every
-fused row also records ``max_err_one_step``: its first control step against
+``--sweep-batches``, the settings of ``--sweep`` (``block_arms x num_warps``).
+Every fused row also records ``max_err_one_step``: its first control step against
 the XLA one from the same state (float64: round-off; float32: rounding
 amplified by the pressure law, up to ~1e-2). Rows are written to the JSON file
 as they are measured; no row is started after ``--deadline-s``.
 
 ``--deviceless TARGET`` compiles the fused step for a CUDA target-config file
-without a GPU (as ``experiments/gpu_kernels.py`` does), with either neighbour
-access, and records the kernels of the compiled program instead of timing.
+without a GPU (as ``experiments/gpu_kernels.py`` does) and records the kernels
+of the compiled program instead of timing.
 """
 
 from __future__ import annotations
@@ -40,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from acerjax.envs.octopus import OctopusArm, constants, physics_step
-from acerjax.kernels.octopus_step import NEIGHBOURS, octopus_step, work_per_step
+from acerjax.kernels.octopus_step import octopus_step, work_per_step
 
 # Card peaks for the achieved-rate columns (H100 SXM, dense, no tensor cores).
 PEAKS = {"float32_flops": 67e12, "float64_flops": 34e12, "hbm_bytes": 3.35e12}
@@ -61,21 +60,19 @@ def _inputs(batch: int, dtype: str):
     return tuple(jnp.asarray(a, dtype) for a in (pos, vel, act))
 
 
-def _steppers(block_arms: int | None, num_warps: int | None, neighbours: str | None):
+def _steppers(block_arms: int | None, num_warps: int | None):
     if block_arms is None:
         return physics_step
     # interpret: default (off a GPU the kernel runs interpreted, for smoke tests)
-    return functools.partial(
-        octopus_step, block_arms=block_arms, num_warps=num_warps, neighbours=neighbours
-    )
+    return functools.partial(octopus_step, block_arms=block_arms, num_warps=num_warps)
 
 
 _REFERENCE: dict[tuple[int, str], tuple[np.ndarray, np.ndarray]] = {}
 
 
-def time_row(impl, batch, dtype, steps, repeats, launch=(None, None, None)):
+def time_row(impl, batch, dtype, steps, repeats, launch=(None, None)):
     """One timed row (``impl`` "xla" or "fused"; ``launch``: the fused kernel's
-    ``(block_arms, num_warps, neighbours)``).
+    ``(block_arms, num_warps)``).
 
     ``steps`` chained calls of the compiled one-step function, dispatched
     asynchronously and synchronised once: the device time per control step
@@ -97,7 +94,7 @@ def time_row(impl, batch, dtype, steps, repeats, launch=(None, None, None)):
                 p, v = compiled(params, p, v, act)
             jax.block_until_ready((p, v))
             times.append(time.perf_counter() - t0)
-        block_arms, num_warps, neighbours = launch
+        block_arms, num_warps = launch
         row = dict(
             impl=impl,
             dtype=dtype,
@@ -105,7 +102,6 @@ def time_row(impl, batch, dtype, steps, repeats, launch=(None, None, None)):
             steps=steps,
             block_arms=block_arms,
             num_warps=num_warps,
-            neighbours=neighbours,
             compile_s=round(compile_s, 2),
             us_per_step=min(times) / steps * 1e6,
         )
@@ -131,7 +127,7 @@ def time_row(impl, batch, dtype, steps, repeats, launch=(None, None, None)):
     return row
 
 
-def deviceless_row(target: str, batch: int, dtype: str, neighbours: str) -> dict:
+def deviceless_row(target: str, batch: int, dtype: str) -> dict:
     """Kernels of the fused control step compiled for ``target`` (no GPU)."""
     from jax.experimental import topologies
 
@@ -145,9 +141,7 @@ def deviceless_row(target: str, batch: int, dtype: str, neighbours: str) -> dict
     with _x64(dtype):
         # Concrete values only off the target device (nothing can run on it).
         params = OctopusArm().default_params
-        step = functools.partial(
-            octopus_step, params, neighbours=neighbours, interpret=False
-        )
+        step = functools.partial(octopus_step, params, interpret=False)
         shapes = [
             jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sharding)
             for a in _inputs(batch, dtype)
@@ -160,7 +154,6 @@ def deviceless_row(target: str, batch: int, dtype: str, neighbours: str) -> dict
         impl="fused",
         dtype=dtype,
         batch=batch,
-        neighbours=neighbours,
         target=pathlib.Path(target).name,
         compile_s=round(compile_s, 2),
         triton_kernels=len(
@@ -184,8 +177,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument(
         "--sweep",
-        default="1x1,1x8,1x4:registers",
-        help="extra fused launch settings: block_arms x num_warps[:neighbours]",
+        default="1x1,1x8",
+        help="extra fused launch settings: block_arms x num_warps, comma-separated",
     )
     parser.add_argument("--sweep-batches", type=int, nargs="*", default=[64, 4096])
     parser.add_argument("--deadline-s", type=float, default=270.0)
@@ -212,21 +205,19 @@ def main() -> None:
         if args.json:
             pathlib.Path(args.json).write_text(json.dumps(results, indent=1))
 
-    def setting(text):  # "BxW" or "BxW:neighbours"
-        size, _, neighbours = text.partition(":")
-        block_arms, num_warps = (int(v) for v in size.split("x"))
-        return block_arms, num_warps, neighbours or "memory"
+    def setting(text):  # "BxW"
+        block_arms, num_warps = (int(v) for v in text.split("x"))
+        return block_arms, num_warps
 
-    default = (1, 4, "memory")
+    default = (1, 4)
     sweep = [setting(s) for s in args.sweep.split(",") if s]
     for batch in args.batches:
         for dtype in args.dtypes:
             if args.deviceless:
-                for neighbours in NEIGHBOURS:
-                    record(deviceless_row(args.deviceless, batch, dtype, neighbours))
+                record(deviceless_row(args.deviceless, batch, dtype))
                 continue
             settings = [default] + (sweep if batch in args.sweep_batches else [])
-            jobs = [("xla", (None, None, None))] + [("fused", s) for s in settings]
+            jobs = [("xla", (None, None))] + [("fused", s) for s in settings]
             for impl, launch in jobs:
                 if time.perf_counter() - start > args.deadline_s:
                     print(f"# deadline: skipped {impl} {dtype} batch {batch}")

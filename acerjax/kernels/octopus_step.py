@@ -19,15 +19,13 @@ table and a 9 × 32 index table shared by all arms.
 
 Neighbour access without slicing (Triton lowers no slices of loaded values),
 16 reads per force evaluation (proximal, partner and anti-diagonal neighbours
-of the state; the link and pressure forces moved to their other node), one
-of two ways (``neighbours``):
-
-* ``"memory"`` (default): the program stores the node vectors to its own rows
-  of a scratch output (L1/L2 resident), passes a block barrier and loads them
-  back at the neighbours' indices — two barriers per force evaluation;
-* ``"registers"``: ``gather(v, table)[i] = Σ_j [table_i = j] v_j`` over a
-  ``[32, 32]`` one-hot mask, an exact copy (a single term is summed), each
-  one a cross-thread reduction.
+of the state; the link and pressure forces moved to their other node): the
+program stores the node vectors to its own rows of a scratch output (L1/L2
+resident), passes a block barrier and loads them back at the neighbours'
+indices — two barriers per force evaluation. Chosen over one-hot select-sums
+in registers because the deviceless H100 compile (float32, 1 arm × 4 warps)
+gives 1378 PTX instructions, 15 barriers and 80 shuffles against 2890, 78 and
+720, with no spills either way.
 
 Repulsion is evaluated on the full 32 × 32 pair matrix (each unordered pair
 twice, once from either side), masked to the 22 real nodes; ``exp``/``log``
@@ -37,9 +35,9 @@ almost never is).
 Budget per arm and force evaluation, as executed (padding included):
 pair distances ≈ 6 · 32² ≈ 6 k flops (+ ≈ 40 · 32² in ``exp``/``log`` when
 repulsion is active), muscles, pressure and drag ≈ 150 · 32 ≈ 5 k, and the
-neighbour reads (16 loads of 32, or 16 × 2 · 32² ≈ 33 k select/adds in
-registers); × 100 per control step ≈ 1–4 MFLOP per arm (``work_per_step``
-counts the register build). HBM traffic per control step and arm ≈ 1.5 kB
+neighbour reads (16 loads of 32 from L1/L2, no arithmetic); × 100 per control
+step ≈ 1.1 MFLOP per arm, ≈ 5 with repulsion active (``work_per_step``
+assumes it off). HBM traffic per control step and arm ≈ 1.5 kB
 (float32): the kernel is latency bound at small batches and compute bound at
 large ones, never memory bound.
 """
@@ -145,10 +143,9 @@ _COEF_ROWS = (
     "rep_d",
 )
 _CX = {name: i for i, name in enumerate(_COEF_ROWS)}
-# Rows of the scratch output (neighbours="memory"): x, y, vx, vy, then the
-# proximal link force and the pressure forces r1, r2 (x and y each).
+# Rows of the scratch output: x, y, vx, vy, then the proximal link force and
+# the pressure forces r1, r2 (x and y each).
 _SCRATCH_ROWS = 10
-NEIGHBOURS = ("registers", "memory")
 
 
 def _spread(values: jax.Array, nodes: np.ndarray, fill: float) -> jax.Array:
@@ -238,7 +235,6 @@ def _kernel(
     block: int,
     n_substeps: int,
     dt: float,
-    neighbours: str,
     interpret: bool,
 ):
     """Step ``block`` arms: load, 25 RK4 substeps in registers, store."""
@@ -261,33 +257,20 @@ def _kernel(
     def coef_scalar(name):
         return coef_ref[_CX[name], 0]
 
-    def onehot(name):  # [1, 32, 32]: [table_i = j]
-        j = lax.broadcasted_iota(jnp.int32, (_NP, _NP), 1)
-        return (index_ref[_IX[name], :][:, None] == j)[None]
-
-    def gather(v, mask):  # [b, 32] → [b, 32], out_i = v_{table_i} (0 if none)
-        return jnp.sum(jnp.where(mask, v[:, None, :], 0.0), axis=2)
-
-    # Neighbour access. "registers": one-hot select-sums (above). "memory":
-    # the node vectors are stored to this program's rows of ``scratch_ref``
-    # (L1/L2), a block barrier, then read back at the neighbours' indices.
-    # Two barriers per force evaluation also order each row's reads before its
-    # next write.
+    # Neighbour access: the node vectors are stored to this program's rows of
+    # ``scratch_ref`` (L1/L2), a block barrier, then read back at the
+    # neighbours' indices. Two barriers per force evaluation also order each
+    # row's reads before its next write.
     # The scratch has a row for every arm of the grid (padded arms included),
-    # so its reads and writes need no masks and no clamped (repeated) indices.
+    # so it needs no arm masks and no clamped (repeated) arm indices.
 
     def share(values):  # {row: [b, 32]}
-        if neighbours == "registers":
-            return dict(values)
         for row, v in values.items():
             plgpu.store(scratch_ref.at[arm, jnp.int32(row), node], v)
         if not interpret:  # interpret mode runs the program sequentially
             plgpu.debug_barrier()
-        return dict(values)
 
-    def take(shared, row, table):  # the shared row at the table's indices
-        if neighbours == "registers":
-            return gather(shared[row], onehot(table))
+    def take(row, table):  # scratch row ``row`` at the table's indices (0: none)
         t = index_row(table)
         return plgpu.load(
             scratch_ref.at[arm, jnp.int32(row), jnp.maximum(t, 0)],
@@ -333,12 +316,12 @@ def _kernel(
 
     def accelerations(x, y, vx, vy):
         """The reference's ``_accelerations`` on ``[b, 32]`` node vectors."""
-        state = share({0: x, 1: y, 2: vx, 3: vy})
-        xp, yp = take(state, 0, "prox"), take(state, 1, "prox")
-        vxp, vyp = take(state, 2, "prox"), take(state, 3, "prox")
-        xq, yq = take(state, 0, "partner"), take(state, 1, "partner")
-        vxq, vyq = take(state, 2, "partner"), take(state, 3, "partner")
-        xd, yd = take(state, 0, "antidiag"), take(state, 1, "antidiag")
+        share({0: x, 1: y, 2: vx, 3: vy})
+        xp, yp = take(0, "prox"), take(1, "prox")
+        vxp, vyp = take(2, "prox"), take(3, "prox")
+        xq, yq = take(0, "partner"), take(1, "partner")
+        vxq, vyq = take(2, "partner"), take(3, "partner")
+        xd, yd = take(0, "antidiag"), take(1, "antidiag")
 
         # Longitudinal link prox(n) → n, kept at its distal node n.
         l_len, l_nx, l_ny = _safe_unit(x - xp, y - yp)
@@ -418,15 +401,15 @@ def _kernel(
         # lives at next(L_j) = L_{j+1} and travels with the link force).
         w_x = jnp.where(lower, f_long_x + -r2x, f_long_x)
         w_y = jnp.where(lower, f_long_y + -r2y, f_long_y)
-        forces = share({4: w_x, 5: w_y, 6: r1x, 7: r1y, 8: r2x, 9: r2y})
-        prox_x, prox_y = take(forces, 4, "next"), take(forces, 5, "next")
-        prox_x = jnp.where(lower, prox_x, prox_x + take(forces, 6, "diag"))
-        prox_y = jnp.where(lower, prox_y, prox_y + take(forces, 7, "diag"))
+        share({4: w_x, 5: w_y, 6: r1x, 7: r1y, 8: r2x, 9: r2y})
+        prox_x, prox_y = take(4, "next"), take(5, "next")
+        prox_x = jnp.where(lower, prox_x, prox_x + take(6, "diag"))
+        prox_y = jnp.where(lower, prox_y, prox_y + take(7, "diag"))
         # Distal share (node n, link prox(n) → n): transverse, minus the link
         # force, pressure (U_{k+1}: +r2 of compartment k via the partner;
         # L_{k+1}: −r1, local), drag.
-        p2x = jnp.where(lower, -r1x, take(forces, 8, "partner"))
-        p2y = jnp.where(lower, -r1y, take(forces, 9, "partner"))
+        p2x = jnp.where(lower, -r1x, take(8, "partner"))
+        p2y = jnp.where(lower, -r1y, take(9, "partner"))
         dist_x = trans_x - f_long_x + p2x + drag_x
         dist_y = trans_y - f_long_y + p2y + drag_y
 
@@ -501,7 +484,7 @@ def _pallas_step(
     table, positions, velocities, activations, *, static
 ) -> tuple[jax.Array, jax.Array]:
     """The kernel on ``[N, 22, 2]`` arms (``static``: the ``_Static`` settings)."""
-    n_substeps, dt, block, num_warps, neighbours, interpret = static
+    n_substeps, dt, block, num_warps, interpret = static
     n_arms = positions.shape[0]
     kernel = functools.partial(
         _kernel,
@@ -509,7 +492,6 @@ def _pallas_step(
         block=block,
         n_substeps=n_substeps,
         dt=dt,
-        neighbours=neighbours,
         interpret=interpret,
     )
     out = jax.ShapeDtypeStruct(positions.shape, positions.dtype)
@@ -559,9 +541,7 @@ def _batched_step(static):
     return step
 
 
-@functools.partial(
-    jax.jit, static_argnames=("block_arms", "num_warps", "neighbours", "interpret")
-)
+@functools.partial(jax.jit, static_argnames=("block_arms", "num_warps", "interpret"))
 def octopus_step(
     params: OctopusParams,
     positions: jax.typing.ArrayLike,
@@ -570,7 +550,6 @@ def octopus_step(
     *,
     block_arms: int = 1,
     num_warps: int = 4,
-    neighbours: str = "memory",
     interpret: bool | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """:func:`~acerjax.envs.octopus.physics_step` as one Pallas kernel.
@@ -588,8 +567,6 @@ def octopus_step(
       activations: ``[30]``, [dorsal, transverse, ventral] per compartment.
       block_arms: arms per program (a power of two).
       num_warps: warps per program (Triton).
-      neighbours: how a node reads its neighbours: ``"memory"`` (through
-        the program's scratch rows) or ``"registers"`` (one-hot sums).
       interpret: run the kernel in Pallas interpret mode; default: off a GPU.
 
     Returns:
@@ -615,8 +592,6 @@ def octopus_step(
         )
     if block_arms < 1 or block_arms & (block_arms - 1):
         raise ValueError(f"block_arms must be a power of two, got {block_arms}")
-    if neighbours not in NEIGHBOURS:
-        raise ValueError(f"neighbours must be one of {NEIGHBOURS}, got {neighbours!r}")
     validate_params(params)
     dtype = _compute_dtype(positions, velocities)
     if interpret is None:
@@ -626,7 +601,6 @@ def octopus_step(
         float(params.dt),
         block_arms,
         num_warps,
-        neighbours,
         interpret,
     )
     step = _batched_step(static)

@@ -33,10 +33,8 @@ _xla_step = jax.jit(jax.vmap(physics_step, in_axes=_in_axes))
 
 
 @functools.cache
-def _fused_step(block_arms: int, neighbours: str = "memory"):
-    step = functools.partial(
-        octopus_step, block_arms=block_arms, neighbours=neighbours, interpret=True
-    )
+def _fused_step(block_arms: int):
+    step = functools.partial(octopus_step, block_arms=block_arms, interpret=True)
     return jax.jit(jax.vmap(step, in_axes=_in_axes))
 
 
@@ -69,13 +67,12 @@ def _errors(got, want):
     return errors[0].max(), errors[1].max(), np.median(errors[0])
 
 
-@pytest.mark.parametrize("neighbours", ["memory", "registers"])
-def test_one_control_step_matches_xla_physics_float64(neighbours):
+def test_one_control_step_matches_xla_physics_float64():
     with jax.enable_x64(True):
         params = OctopusArm().default_params
         pos, vel, act = _states()
         want = _xla_step(params, pos, vel, act)
-        got = _fused_step(4, neighbours)(params, pos, vel, act)
+        got = _fused_step(4)(params, pos, vel, act)
         assert got[0].dtype == got[1].dtype == np.float64
         # Arm 3 fails alone: its block neighbours stay finite.
         finite = np.isfinite(np.asarray(got[0])).all((1, 2))
@@ -90,7 +87,7 @@ def test_one_control_step_matches_xla_physics_float64(neighbours):
         off = params.replace(repulsion_constant=0.0)
         want_off = _xla_step(off, pos[1:2], vel[1:2], act[1:2])[0]
         assert np.abs(np.asarray(want_off) - np.asarray(want[0][1:2])).max() > 1e-3
-        got_off = _fused_step(4, neighbours)(off, pos[1:2], vel[1:2], act[1:2])[0]
+        got_off = _fused_step(4)(off, pos[1:2], vel[1:2], act[1:2])[0]
         np.testing.assert_allclose(got_off, want_off, atol=1e-10)
 
 
@@ -202,11 +199,7 @@ def test_compiles_for_h100_as_one_triton_kernel(tmp_path):
         pytest.skip("needs jax-cuda12-plugin (pip install jax-cuda12-plugin)")
     target = BENCH.parent / "gpu_targets" / "h100_sxm.txtpb"
     rows = _run_bench(tmp_path, "--deviceless", str(target), "--batches", "64")
-    assert [(r["dtype"], r["neighbours"]) for r in rows] == [
-        (dtype, neighbours)
-        for dtype in ("float32", "float64")
-        for neighbours in ("registers", "memory")
-    ]
+    assert [r["dtype"] for r in rows] == ["float32", "float64"]
     for r in rows:
         # One launch per control step (the coefficient table folds away for
         # constant parameters).
