@@ -77,8 +77,9 @@ def test_one_control_step_matches_xla_physics_float64():
         # Arm 3 fails alone: its block neighbours stay finite.
         finite = np.isfinite(np.asarray(got[0])).all((1, 2))
         assert not finite[3] and finite[[0, 1, 2, 4, 5, 6, 7]].all()
-        # Measured 2e-13 (positions) and 1.4e-12 (velocities): float64 round-off
-        # through 100 force evaluations; the repulsion sum is in another order.
+        # Measured 1.0e-12 (positions) and 2.1e-11 (velocities): float64
+        # round-off through 100 force evaluations; the repulsion sum is in
+        # another order.
         pos_err, vel_err, _ = _errors(got, want)
         assert pos_err < 1e-10, pos_err
         assert vel_err < 1e-9, vel_err
