@@ -41,7 +41,8 @@ C_ATOL = 1e-2
 
 @pytest.fixture(scope="module")
 def brax_envs():
-    envs = pytest.importorskip("brax.envs")
+    from brax import envs  # the test extra includes brax (acerjax[mjx])
+
     return {
         fs: envs.get_environment("halfcheetah", backend="mjx", n_frames=fs)
         for fs in (5, 2)

@@ -197,7 +197,8 @@ def test_compiles_for_h100_as_one_triton_kernel(tmp_path):
     # What interpret mode cannot check: Triton lowers and compiles the kernel
     # (power-of-two blocks, no slices of loaded values, float64 included).
     if importlib.util.find_spec("jax_cuda12_plugin") is None:
-        pytest.skip("needs jax-cuda12-plugin (pip install jax-cuda12-plugin)")
+        # Part of the test extra (acerjax[gpu-compile]): fail, never skip.
+        pytest.fail("needs jax's CUDA plugin: pip install -e '.[gpu-compile]'")
     target = BENCH.parent / "gpu_targets" / "h100_sxm.txtpb"
     rows = _run_bench(tmp_path, "--deviceless", str(target), "--batches", "64")
     assert [r["dtype"] for r in rows] == ["float32", "float64"]

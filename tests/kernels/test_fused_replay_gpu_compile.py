@@ -32,10 +32,15 @@ H100 = (
     / "h100_sxm.txtpb"
 )
 
-pytestmark = pytest.mark.skipif(
-    importlib.util.find_spec("jax_plugins.xla_cuda12") is None,
-    reason="needs jax-cuda12-plugin for a deviceless CUDA compile",
-)
+# The plugin comes with the test extra (``acerjax[gpu-compile]``): a missing
+# plugin fails here rather than skipping the only check Triton's rules get.
+_PLUGIN_MISSING = importlib.util.find_spec("jax_plugins.xla_cuda12") is None
+
+
+@pytest.fixture(autouse=True)
+def _needs_cuda_plugin():
+    if _PLUGIN_MISSING:
+        pytest.fail("needs jax's CUDA plugin: pip install -e '.[gpu-compile]'")
 
 
 def _h100():
