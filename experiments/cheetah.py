@@ -1,7 +1,8 @@
 """MJX half-cheetah: fixed-point step-sizes vs constant step-sizes (Figs. 11–13).
 
 All learners (settings × seeds) are one vmapped program over a batched MJX
-half-cheetah (1000-step episodes, truncated); the run is split into
+half-cheetah (truncated episodes: 1000 steps by default, ``--time-scale``
+picks another control interval and episode length); the run is split into
 checkpointed chunks and resumes when rerun with the same flags.
 
     python experiments/cheetah.py          # small default (5–10 min, 2 CPU cores)
@@ -16,21 +17,13 @@ physics and can blow up.
 from __future__ import annotations
 
 from acerjax.acer import LinearRamp, half_cheetah_preset
-from acerjax.envs.cheetah import HalfCheetah
-from acerjax.experiment.cli import (
-    pick,
-    run_sweep_from_args,
-    sweep_parser,
-    with_build_flags,
-)
-from acerjax.experiment.sharding import maybe_initialize_distributed
-from acerjax.experiment.sweep import SweepSpec, parse_constants
+from acerjax.experiment.cli import SweepScript, pick, positive_int
 
 SIZES = {
     "small": dict(
         seeds=2,
         env_steps=20_000,
-        constants=("1e-5",),
+        constants=(1e-5,),
         comp_steps=10,
         buffer_size=20_000,
         chunk_steps=2000,
@@ -38,7 +31,7 @@ SIZES = {
     "paper": dict(
         seeds=10,
         env_steps=1_000_000,
-        constants=("1e-3", "1e-4", "1e-5", "1e-6"),
+        constants=(1e-3, 1e-4, 1e-5, 1e-6),
         comp_steps=30,
         buffer_size=100_000,
         chunk_steps=20_000,
@@ -46,33 +39,52 @@ SIZES = {
 }
 
 
-def main(argv=None):
-    # Before any JAX computation: joins a multi-process run when launched as
-    # one (docs/scaling.md); a no-op otherwise.
-    maybe_initialize_distributed()
-    p = sweep_parser(__doc__.splitlines()[0], SIZES)
-    p.add_argument("--env-steps", type=int, help="environment steps per learner")
-    p.add_argument("--buffer-size", type=int, help="replay database size")
-    p.add_argument("--solver-iterations", type=int, default=4)
-    p.add_argument("--ls-iterations", type=int, default=8)
-    args = p.parse_args(argv)
-    size = SIZES[args.size]
-    env_steps = pick(args, size, "env_steps")
-    env = HalfCheetah(
+def add_flags(p):
+    p.add_argument(
+        "--env-steps", type=positive_int, help="environment steps per learner"
+    )
+    p.add_argument("--buffer-size", type=positive_int, help="replay database size")
+    p.add_argument("--solver-iterations", type=positive_int, default=4)
+    p.add_argument("--ls-iterations", type=positive_int, default=8)
+    p.add_argument(
+        "--time-scale",
+        default=None,
+        help="a preset of acerjax.envs.cheetah.TIME_SCALES: control interval and "
+        "episode length, e.g. brax (0.05 s, 1000 steps) or paper (0.02 s, 250 "
+        "steps); default: the environment's own",
+    )
+
+
+def make_env(args):
+    """The half-cheetah the flags describe (imports MuJoCo: only when run)."""
+    from acerjax.envs.cheetah import HalfCheetah
+
+    solver = dict(
         solver_iterations=args.solver_iterations, ls_iterations=args.ls_iterations
     )
+    if args.time_scale is None:
+        return HalfCheetah(**solver)
+    # An unknown name is a ValueError: the scaffold reports it as a flag error.
+    return HalfCheetah.from_time_scale(args.time_scale, **solver)
+
+
+def build_spec(args, size):
+    # Imported here: --help and flag errors need neither orbax nor matplotlib.
+    from acerjax.experiment.sweep import SweepSpec
+
+    env_steps = pick(args, size, "env_steps")
+    env = make_env(args)
     config = half_cheetah_preset(
         env,
         comp_steps=pick(args, size, "comp_steps"),
         buffer_size=pick(args, size, "buffer_size"),
         intensity=LinearRamp(min_capacity=100),
-        max_episodes=env_steps // 1000 + 2,
+        max_episodes=env_steps // int(env.default_params.max_steps) + 2,
     )
-    config = with_build_flags(config, args)
-    spec = SweepSpec(
+    return SweepSpec(
         name="cheetah",
         config=config,
-        constants=parse_constants(pick(args, size, "constants")),
+        constants=tuple(pick(args, size, "constants")),
         include_fixed_point=not args.no_fixed_point,
         seeds=pick(args, size, "seeds"),
         episodes=None,
@@ -80,8 +92,17 @@ def main(argv=None):
         chunk_steps=pick(args, size, "chunk_steps"),
         seed=args.seed,
     )
-    run_sweep_from_args(spec, args, default_out=f"runs/cheetah-{args.size}", smooth=3)
+
+
+SCRIPT = SweepScript(
+    name="cheetah",
+    description=__doc__.splitlines()[0],
+    sizes=SIZES,
+    add_flags=add_flags,
+    build_spec=build_spec,
+    smooth=3,
+)
 
 
 if __name__ == "__main__":
-    main()
+    SCRIPT.main()
