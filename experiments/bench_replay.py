@@ -57,7 +57,7 @@ from acerjax.envs.base import BoxActions, DiscreteActions
 
 @dataclasses.dataclass(frozen=True)
 class Sizes:
-    """Network and database sizes of a preset (the paper's, Section 6)."""
+    """Network and database sizes of a preset (the paper's, docs/algorithm.md §6)."""
 
     observation_size: int
     action_space: DiscreteActions | BoxActions

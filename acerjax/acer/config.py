@@ -162,7 +162,7 @@ class AcerConfig:
       comp_steps: replay steps per environment step (the length of the masked
         replay scan; ν(t) ≤ comp_steps).
       intensity: the replay-intensity schedule ν(t) (default the linear
-        ramp of ``docs/algorithm.md`` with ``min_capacity = 1000``).
+        ramp of ``docs/algorithm.md`` §2 with ``min_capacity = 1000``).
       max_episodes: size of the per-learner episode table.
       num_env_steps: environment steps of ``make_train``'s ``train``.
       step_rule: how θ and ν move given the gradient estimates (default the

@@ -117,7 +117,7 @@ def make_optimizers(
       ``(actor_tx, critic_tx)``.
 
     References:
-      Wawrzyński & Tanwani (2013), Algorithm 4; ``docs/fixed_point.md``.
+      Wawrzyński & Tanwani (2013), Algorithm 4; ``docs/fixed_point.md`` §2–3.
     """
     return rule.transforms(hparams)
 

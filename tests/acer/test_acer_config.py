@@ -163,7 +163,8 @@ def test_linear_ramp_matches_the_formula():
     ramp = LinearRamp(min_capacity=1000)
     ts = np.array([0, 1, 9, 10, 11, 499, 500, 999, 1000, 5000])
     got = np.asarray(jax.vmap(lambda t: ramp(t, 100))(jnp.asarray(ts)))
-    # ν(t) = ⌊comp_steps · min(1, t / min_capacity)⌋ (spec §3), in exact integers.
+    # ν(t) = ⌊comp_steps · min(1, t / min_capacity)⌋ (docs/algorithm.md §2), in
+    # exact integers.
     want = [(100 * min(t, 1000)) // 1000 for t in ts]
     assert got.tolist() == want
     assert int(ConstantIntensity()(0, 7)) == 0 and int(ConstantIntensity()(5, 7)) == 7
