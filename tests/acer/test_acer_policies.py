@@ -158,8 +158,10 @@ def test_make_policy_picks_the_paper_actor():
 def test_network_initialisation():
     # Hidden weights and biases N(0, 1), output layer zero (Section 6.1.2).
     nets = make_acer_networks(40, 3, actor_hidden=200, critic_hidden=150)
-    actor, critic = nets.init(jax.random.key(0))
-    for params, hidden in ((actor, 200), (critic, 150)):
+    actor, critic = nets.init(jax.random.key(0))  # flat vectors [P]
+    assert actor.ndim == critic.ndim == 1
+    trees = ((nets.actor_tree(actor), 200), (nets.critic_tree(critic), 150))
+    for params, hidden in trees:
         w = np.asarray(params["params"]["hidden"]["kernel"])
         assert w.shape == (40, hidden)
         assert abs(w.mean()) < 0.02 and abs(w.std() - 1.0) < 0.02
@@ -171,9 +173,7 @@ def test_network_initialisation():
     assert nets.actor_apply(actor, obs).shape == (5, 3)
     assert nets.critic_apply(critic, obs).shape == (5,)
     a2, _ = nets.init(jax.random.key(1))
-    assert not np.allclose(
-        a2["params"]["hidden"]["kernel"], actor["params"]["hidden"]["kernel"]
-    )
+    assert not np.allclose(a2, actor)
 
 
 def test_logistic_activation_option():
