@@ -5,7 +5,7 @@ half-cheetah), vmapped over 1, 10, 50 and 100 learners, each timed as a
 ``lax.scan`` of ``--env-steps`` environment steps inside one jit:
 
 * ``xla``: the learner's replay loop, a scan of
-  :func:`acerjax.acer.make_replay_step` (``gradient_from="sample"``).
+  :func:`acerjax.acer.make_replay_step` .
 * ``fused``: :func:`acerjax.kernels.replay.fused_replay` on the kernel's own
   state layout (what a learner carrying that layout pays), the (i, K) draws
   in XLA.
@@ -51,7 +51,6 @@ import numpy as np
 
 from acerjax.acer import (
     AcerHParams,
-    FixedPointSettings,
     ReplayStepSpec,
     TransitionLayout,
     agent_init,
@@ -66,7 +65,6 @@ from acerjax.acer.replay import ReplayBuffer
 from acerjax.envs.base import BoxActions, DiscreteActions
 from acerjax.kernels.replay import fused_replay
 from acerjax.kernels.replay_layout import (
-    fixed_point_hyperparams,
     fused_replay_loop,
     hyper_vector,
     make_spec,
@@ -137,10 +135,8 @@ def make_programs(sizes: Sizes, learners: int, env_steps: int, interpret: bool):
         policy.output_size,
         actor_hidden=sizes.actor_hidden,
         critic_hidden=sizes.critic_hidden,
-        flat_params=True,
     )
     k_max = k_max_for_tail(sizes.rho)
-    settings = FixedPointSettings()
     S = sizes.comp_steps
     hp = canonicalize_hparams(AcerHParams(rho=sizes.rho, use_fixed_point=True))
     hps = jax.tree.map(lambda x: jnp.broadcast_to(x, (learners,)), hp)
@@ -149,15 +145,15 @@ def make_programs(sizes: Sizes, learners: int, env_steps: int, interpret: bool):
             networks=nets,
             policy=policy,
             k_max=k_max,
-            fixed_point=settings,
-            gradient_from="sample",
         )
     )
-    spec = make_spec(nets, policy, k_max=k_max, capacity=sizes.buffer_size, num_steps=S)
+    spec = make_spec(
+        nets, policy, k_max=k_max, capacity=sizes.buffer_size, num_steps=S, hparams=hp
+    )
     discrete = isinstance(sizes.action_space, DiscreteActions)
     layout = TransitionLayout(sizes.observation_size, policy.action_shape(), discrete)
     k_agents, k_data, k_bits = jax.random.split(jax.random.key(0), 3)
-    agents = jax.vmap(lambda k: agent_init(nets, k, hp, settings))(
+    agents = jax.vmap(lambda k: agent_init(nets, k, hp))(
         jax.random.split(k_agents, learners)
     )
     buffers = filled_buffers(sizes, layout, k_data, learners)
@@ -181,14 +177,13 @@ def make_programs(sizes: Sizes, learners: int, env_steps: int, interpret: bool):
     def fused_convert(agents, buffers, bits):
         def env_step(agents, b):
             out, _ = fused_replay_loop(
-                spec, nets, agents, buffers, b, num, hps, settings, interpret=interpret
+                spec, nets, agents, buffers, b, num, hps, interpret=interpret
             )
             return out, None
 
         return jax.lax.scan(env_step, agents, bits)[0]
 
-    fps = jax.vmap(lambda h: fixed_point_hyperparams(h, settings))(hps)
-    hyper = jax.vmap(hyper_vector)(hps, *fps)
+    hyper = jax.vmap(hyper_vector)(hps)
     oldest = (buffers.position - buffers.size) % sizes.buffer_size
     meta = jnp.stack([oldest, buffers.size, num, 0 * num], -1).astype(jnp.int32)
 

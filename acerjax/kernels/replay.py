@@ -1,7 +1,7 @@
 """Fused replay: the ν(t) replay steps of every learner in one kernel launch.
 
 What it fuses: the learner's replay loop (``Learner.replay_loop``: a scan of
-``acerjax.acer.replay_step.make_replay_step`` with ``gradient_from="sample"``)
+``acerjax.acer.replay_step.make_replay_step``, gradients at the sampled tuple)
 for a batch of learners: per replay step the window's critic values at ν
 and actor log-densities at θ and θ*, the randomised truncated coefficients
 (eqs. 8, 9), the actor's gradients at (θ, θ*) for the sampled tuple, the

@@ -20,7 +20,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from acerjax.acer.config import AcerHParams, FixedPointSettings
+from acerjax.acer.config import AcerHParams
 from acerjax.acer.estimators import truncation_from_bits
 from acerjax.acer.networks import AcerNetworks
 from acerjax.acer.policies import Policy, SoftmaxPolicy
@@ -35,10 +35,10 @@ from acerjax.kernels.replay import (
     FusedState,
     fused_replay,
 )
-from acerjax.optim.fixed_point import FixedPointHyperParams, FixedPointState
+from acerjax.optim.fixed_point import FixedPointState
 
 _INT_SCALARS = ("count", "num_periods", "num_halvings")
-_DEFAULT_SETTINGS = FixedPointSettings()
+_OPTIONS = ("scaling", "hbar_floor", "increment")
 
 
 def make_spec(
@@ -48,7 +48,7 @@ def make_spec(
     k_max: int,
     capacity: int,
     num_steps: int,
-    settings: FixedPointSettings = _DEFAULT_SETTINGS,
+    hparams: AcerHParams,
     block_rows: int = 8,
     num_warps: int | None = None,
 ) -> FusedReplaySpec:
@@ -74,11 +74,21 @@ def make_spec(
         capacity=capacity,
         num_steps=num_steps,
         block_rows=block_rows,
-        scaling=settings.scaling,
-        hbar_floor=settings.hbar_floor,
-        increment=settings.increment,
+        **fixed_point_options(hparams),
         num_warps=num_warps,
     )
+
+
+def fixed_point_options(hparams: AcerHParams) -> dict[str, str]:
+    """The fixed-point modules' static options (one set: the kernel's rule)."""
+    actor = {k: getattr(hparams.actor_fixed_point, k) for k in _OPTIONS}
+    critic = {k: getattr(hparams.critic_fixed_point, k) for k in _OPTIONS}
+    if actor != critic:
+        raise ValueError(
+            "the fused replay kernel needs the same static fixed-point options"
+            f" for actor and critic, got {actor} and {critic}"
+        )
+    return actor
 
 
 def _pad(x: jax.Array, shape: tuple[int, ...]) -> jax.Array:
@@ -112,15 +122,14 @@ def unpack_params(tiles: rm.Perceptron, like: Any, critic: bool) -> Any:
 
 
 def _flat(networks: AcerNetworks, actor: bool):
-    """(to_tree, from_tree) for one network's parameter layout."""
-    if not networks.flat_params:
-        return (lambda x: x), (lambda t, like: t)
+    """(to_tree, from_tree) for one network's flat parameter vector."""
     to_tree = networks.actor_tree if actor else networks.critic_tree
-    return to_tree, (
-        lambda t, like: jnp.concatenate(
-            [jnp.ravel(x) for x in jax.tree.leaves(t)]
-        ).astype(like.dtype)
-    )
+
+    def from_tree(tree, like):
+        leaves = jax.tree.leaves(tree)
+        return jnp.concatenate([jnp.ravel(x) for x in leaves]).astype(like.dtype)
+
+    return to_tree, from_tree
 
 
 def pack_agent(spec: FusedReplaySpec, networks: AcerNetworks, agent: AgentState):
@@ -190,32 +199,11 @@ def unpack_agent(
     return AgentState(actor, critic, actor_opt, critic_opt)
 
 
-def fixed_point_hyperparams(
-    hparams: AcerHParams, settings: FixedPointSettings
-) -> tuple[FixedPointHyperParams, FixedPointHyperParams]:
-    """The actor's and the critic's fixed-point leaves, as the step rule builds them."""
-    common = dict(
-        alpha1=hparams.fp_alpha1,
-        alpha2=hparams.fp_alpha2,
-        initial_step_size=hparams.fp_initial_step_size,
-        k0=settings.k0,
-        kappa0=hparams.fp_kappa0,
-        n_min=settings.n_min,
-    )
-    return (
-        FixedPointHyperParams(alpha0=hparams.fp_alpha0_actor, **common),
-        FixedPointHyperParams(alpha0=hparams.fp_alpha0_critic, **common),
-    )
-
-
-def hyper_vector(
-    hparams: AcerHParams,
-    actor_fp: FixedPointHyperParams,
-    critic_fp: FixedPointHyperParams,
-) -> jax.Array:
+def hyper_vector(hparams: AcerHParams) -> jax.Array:
     """One learner's numeric leaves in :data:`HYPER_FIELDS` order, ``[32]`` f32."""
     values = {name: getattr(hparams, name) for name in HYPER_FIELDS[:10]}
-    for net, fp in (("actor", actor_fp), ("critic", critic_fp)):
+    fps = (("actor", hparams.actor_fixed_point), ("critic", hparams.critic_fixed_point))
+    for net, fp in fps:
         for field in rm.FixedPointLeaves._fields:
             values[f"{net}_{field}"] = getattr(fp, field)
     column = [jnp.asarray(values[name], jnp.float32) for name in HYPER_FIELDS]
@@ -240,7 +228,6 @@ def fused_replay_loop(
     bits: jax.Array,
     num_replays: jax.Array,
     hparams: AcerHParams,
-    settings: FixedPointSettings,
     *,
     interpret: bool = False,
 ) -> tuple[AgentState, jax.Array]:
@@ -256,15 +243,13 @@ def fused_replay_loop(
       num_replays: ``[L]`` int32, ν (replay step j runs iff j < ν; 0 for a
         frozen learner).
       hparams: ``[L]``-batched canonical :class:`AcerHParams`.
-      settings: the static fixed-point options.
       interpret: Pallas interpret mode (off a GPU).
 
     Returns:
       ``(agents, ok [L])``; ``ok`` is the learner's fault test of the new
       parameters and step-rule states (``all_finite`` and ``state_ok``).
     """
-    fps = jax.vmap(lambda h: fixed_point_hyperparams(h, settings))(hparams)
-    hyper = jax.vmap(hyper_vector)(hparams, *fps)
+    hyper = jax.vmap(hyper_vector)(hparams)
     offsets, truncations = jax.vmap(
         lambda b, x, rho: replay_draws(b, x, rho, spec.k_max)
     )(buffers, bits, hparams.rho)
@@ -296,7 +281,6 @@ def fused_replay_one(
     bits: jax.Array,
     num_replays: jax.Array,
     hparams: AcerHParams,
-    settings: FixedPointSettings,
     *,
     interpret: bool = False,
 ) -> tuple[AgentState, jax.Array]:
@@ -316,7 +300,6 @@ def fused_replay_one(
         batched[2],
         batched[3],
         hp,
-        settings,
         interpret=interpret,
     )
     return jax.tree.map(lambda x: x[0], agents), ok[0]

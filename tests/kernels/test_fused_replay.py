@@ -1,7 +1,7 @@
 """The fused replay kernel (interpret mode) against the XLA replay loop.
 
 The reference is the learner's replay loop: a ``lax.scan`` of
-``acerjax.acer.make_replay_step`` (``gradient_from="sample"``) over the
+``acerjax.acer.make_replay_step`` over the
 drawn replay steps, replay step j active iff j < ν, vmapped over learners.
 Both paths get the same agents, databases and random bits; the kernel draws
 (i, K) from the bits outside, with the reference's functions.
@@ -23,7 +23,6 @@ import pytest
 
 from acerjax.acer import (
     AcerHParams,
-    FixedPointSettings,
     ReplayStepSpec,
     Transition,
     TransitionLayout,
@@ -48,7 +47,6 @@ from acerjax.kernels.replay_layout import (
 )
 
 OBS, CAPACITY, K_MAX, STEPS = 3, 16, 5, 6
-SETTINGS = FixedPointSettings()
 ATOL, RTOL = 5e-6, 5e-6
 
 
@@ -56,7 +54,10 @@ def _problem(discrete: bool, flat: bool):
     space = DiscreteActions(3) if discrete else BoxActions(2, -1.0, 1.0)
     policy = make_policy(space)
     nets = make_acer_networks(
-        OBS, policy.output_size, actor_hidden=6, critic_hidden=7, flat_params=flat
+        OBS,
+        policy.output_size,
+        actor_hidden=6,
+        critic_hidden=7,
     )
     return policy, nets
 
@@ -73,7 +74,12 @@ def _hparams(discrete: bool):
             use_fixed_point=jnp.array([True, False, True]),
             actor_step_size=jnp.array([1e-2, 3e-2, 1e-2]),
             critic_step_size=jnp.array([2e-2, 5e-2, 1e-2]),
-            fp_initial_step_size=jnp.array([0.1, 0.1, 0.05]),
+            actor_fixed_point=base.actor_fixed_point.replace(
+                initial_step_size=jnp.array([0.1, 0.1, 0.05])
+            ),
+            critic_fixed_point=base.critic_fixed_point.replace(
+                initial_step_size=jnp.array([0.1, 0.1, 0.05])
+            ),
             temperature=jnp.full(3, 2.0),
             sigma=jnp.full(3, 0.7),
             # A tight bound so the penalty's gradient is exercised.
@@ -119,7 +125,7 @@ def _agents(nets, hp):
     """Random θ, ν with non-zero output layers; fixed-point states at them."""
 
     def one(key, h):
-        agent = agent_init(nets, key, h, SETTINGS)
+        agent = agent_init(nets, key, h)
         k_a, k_c = jax.random.split(jax.random.fold_in(key, 1))
         actor = jax.tree.map(
             lambda x: x + 0.5 * jax.random.normal(k_a, x.shape), agent.actor_params
@@ -127,7 +133,7 @@ def _agents(nets, hp):
         critic = jax.tree.map(
             lambda x: x + 0.5 * jax.random.normal(k_c, x.shape), agent.critic_params
         )
-        actor_tx, critic_tx = make_optimizers(h, SETTINGS)
+        actor_tx, critic_tx = make_optimizers(h)
         return agent.replace(
             actor_params=actor,
             critic_params=critic,
@@ -147,8 +153,6 @@ def _reference(discrete: bool, flat: bool):
             networks=nets,
             policy=policy,
             k_max=K_MAX,
-            fixed_point=SETTINGS,
-            gradient_from="sample",
             step_rule=FixedPointRule(),
         )
     )
@@ -177,13 +181,13 @@ def _fused(discrete: bool, flat: bool):
         k_max=K_MAX,
         capacity=CAPACITY,
         num_steps=STEPS,
-        settings=SETTINGS,
+        hparams=_hparams(discrete),
         block_rows=block_rows,
     )
 
     def run(agents, buffers, bits, num_replays, hp):
         return fused_replay_loop(
-            spec, nets, agents, buffers, bits, num_replays, hp, SETTINGS, interpret=True
+            spec, nets, agents, buffers, bits, num_replays, hp, interpret=True
         )
 
     return jax.jit(run)
@@ -277,12 +281,18 @@ def test_unbatched_drop_in_under_vmap_is_the_batched_call():
     """The per-learner form (as the learner's vmapped replay loop calls it)."""
     policy, nets = _problem(True, True)
     spec = make_spec(
-        nets, policy, k_max=K_MAX, capacity=CAPACITY, num_steps=STEPS, block_rows=2
+        nets,
+        policy,
+        k_max=K_MAX,
+        capacity=CAPACITY,
+        num_steps=STEPS,
+        hparams=_hparams(True),
+        block_rows=2,
     )
 
     def one(agent, buffer, bits, num_replays, hp):
         return fused_replay_one(
-            spec, nets, agent, buffer, bits, num_replays, hp, SETTINGS, interpret=True
+            spec, nets, agent, buffer, bits, num_replays, hp, interpret=True
         )
 
     agents, buffers, bits, hp = _inputs(True, True, seed=1)

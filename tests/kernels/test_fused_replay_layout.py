@@ -3,11 +3,9 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from acerjax.acer import (
     AcerHParams,
-    FixedPointSettings,
     agent_init,
     canonicalize_hparams,
     make_acer_networks,
@@ -17,12 +15,11 @@ from acerjax.envs.base import DiscreteActions
 from acerjax.kernels.replay_layout import make_spec, pack_agent, unpack_agent
 
 
-@pytest.mark.parametrize("flat", [True, False])
-def test_pack_then_unpack_is_the_identity(flat):
+def test_pack_then_unpack_is_the_identity():
     policy = make_policy(DiscreteActions(3))
-    nets = make_acer_networks(5, 3, actor_hidden=6, critic_hidden=9, flat_params=flat)
+    nets = make_acer_networks(5, 3, actor_hidden=6, critic_hidden=9)
     hp = canonicalize_hparams(AcerHParams())
-    agent = agent_init(nets, jax.random.key(0), hp, FixedPointSettings())
+    agent = agent_init(nets, jax.random.key(0), hp)
     # Distinct values in every leaf, so a swapped or transposed slot shows.
     leaves, treedef = jax.tree.flatten(agent)
     keys = jax.random.split(jax.random.key(1), len(leaves))
@@ -33,7 +30,7 @@ def test_pack_then_unpack_is_the_identity(flat):
         for x, k in zip(leaves, keys, strict=True)
     ]
     agent = jax.tree.unflatten(treedef, leaves)
-    spec = make_spec(nets, policy, k_max=4, capacity=8, num_steps=2)
+    spec = make_spec(nets, policy, k_max=4, capacity=8, num_steps=2, hparams=hp)
     fused = jax.jit(lambda a: pack_agent(spec, nets, a))(agent)
     # Padded to powers of two: [4 points, 8, 8] for the actor's W₁ (5 × 6).
     assert fused.actor.w1.shape == (4, 8, 8) and fused.critic.w2.shape == (4, 1, 16)
