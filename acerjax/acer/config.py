@@ -32,11 +32,12 @@ from flax import struct
 
 from acerjax.acer.intensity import IntensitySchedule, LinearRamp
 from acerjax.acer.policies import PolicyParams
-from acerjax.acer.step_rules import DEFAULT_STEP_RULE, StepRule
+from acerjax.acer.step_rules import DEFAULT_STEP_RULE, FixedPointRule, StepRule
 from acerjax.envs.base import BoxActions, DiscreteActions, Environment
 from acerjax.optim import FixedPointHyperParams, check_hyperparams
 
 ACTIVATIONS = ("tanh", "logistic")
+REPLAY_IMPLS = ("xla", "pallas")
 
 
 def _check_int(name: str, value: Any, *, minimum: int) -> None:
@@ -167,6 +168,13 @@ class AcerConfig:
       num_env_steps: environment steps of ``make_train``'s ``train``.
       step_rule: how θ and ν move given the gradient estimates (default the
         paper's fixed-point/constant rule, :mod:`acerjax.acer.step_rules`).
+      replay_impl: how the replay loop runs: ``"xla"`` (default, the
+        readable reference: a ``lax.scan`` of the replay step) or
+        ``"pallas"`` (the fused kernel :mod:`acerjax.kernels.replay`, one
+        launch per environment step for all learners; Pallas interpret mode
+        off a GPU). ``"pallas"`` supports the fixed-point/constant rule
+        (:class:`~acerjax.acer.step_rules.FixedPointRule`) only, with the
+        same static fixed-point options for actor and critic.
     """
 
     env: Environment
@@ -182,6 +190,7 @@ class AcerConfig:
     max_episodes: int = 2000
     num_env_steps: int = 100_000
     step_rule: StepRule = DEFAULT_STEP_RULE
+    replay_impl: str = "xla"
 
     def __post_init__(self):
         if not isinstance(self.env, Environment):
@@ -209,7 +218,33 @@ class AcerConfig:
                 "step_rule must be a StepRule, e.g. FixedPointRule() or"
                 f" OptaxRule('adam'), got {self.step_rule!r}"
             )
+        self._check_replay_impl()
         validate_hparams(self, self.hparams)
+
+    def _check_replay_impl(self) -> None:
+        if self.replay_impl not in REPLAY_IMPLS:
+            raise ValueError(
+                f"replay_impl must be one of {REPLAY_IMPLS}, got {self.replay_impl!r}"
+            )
+        if self.replay_impl != "pallas":
+            return
+        if not isinstance(self.step_rule, FixedPointRule):
+            raise ValueError(
+                "replay_impl='pallas' supports only the fixed-point/constant step"
+                f" rule FixedPointRule(), got step_rule={self.step_rule!r};"
+                " use replay_impl='xla'"
+            )
+        # The kernel compiles one fixed-point variant for both networks.
+        options = ("scaling", "hbar_floor", "increment")
+        actor, critic = self.hparams.actor_fixed_point, self.hparams.critic_fixed_point
+        for name in options:
+            if getattr(actor, name) != getattr(critic, name):
+                raise ValueError(
+                    "replay_impl='pallas' needs the same static option for both"
+                    f" fixed-point modules: hparams.actor_fixed_point.{name}="
+                    f"{getattr(actor, name)!r}, hparams.critic_fixed_point.{name}="
+                    f"{getattr(critic, name)!r}"
+                )
 
     def replace(self, **changes: Any) -> AcerConfig:
         """A copy with some fields changed (validated again)."""

@@ -255,7 +255,7 @@ class Learner:
         num_replays = jnp.where(
             state.buffer.size > 0, cfg.intensity(state.steps, cfg.comp_steps), 0
         )
-        agent = self.replay_loop(
+        agent, replay_ok = self.replay_loop(
             state.agent, state.buffer, key_replay, num_replays, hparams
         )
 
@@ -281,6 +281,7 @@ class Learner:
             )
             & rule.state_ok(agent.actor_opt)
             & rule.state_ok(agent.critic_opt)
+            & replay_ok
         )
         commit = ok & ~state.fault.flag
         candidate = state.replace(
@@ -311,11 +312,25 @@ class Learner:
         key: jax.Array,
         num_replays: jax.Array,
         hparams: AcerHParams,
-    ) -> AgentState:
-        """A fixed-length scan of ``comp_steps`` replay steps, j-th active iff j < ν."""
+    ) -> tuple[AgentState, jax.Array]:
+        """``comp_steps`` replay steps, the j-th active iff j < ν.
+
+        ``config.replay_impl == "xla"`` (the reference): a ``lax.scan`` of
+        :attr:`replay_step`. ``"pallas"``: the fused kernel
+        (:func:`acerjax.kernels.replay_layout.fused_replay_one`) with the
+        same random bits; under ``vmap`` all learners share one launch.
+
+        Returns:
+          ``(agent, ok)``: ``ok`` is a bool scalar, the kernel's fault test
+          of the new parameters and fixed-point states (always True for the
+          XLA path, whose result ``env_step`` tests itself).
+        """
         comp_steps = self.config.comp_steps
         if comp_steps == 0:
-            return agent
+            return agent, jnp.bool_(True)
+        bits = replay_bits(key, comp_steps)  # [comp_steps, 2]: one draw
+        if self.config.replay_impl == "pallas":
+            return self._fused_replay_loop(agent, buffer, bits, num_replays, hparams)
 
         def replay_body(agent, xs):
             j, bits = xs
@@ -323,11 +338,33 @@ class Learner:
             return agent, None
 
         steps = jnp.arange(comp_steps, dtype=jnp.int32)
-        # All replay steps' random bits in one draw ([comp_steps, 2]).
-        agent, _ = jax.lax.scan(
-            replay_body, agent, (steps, replay_bits(key, comp_steps))
+        agent, _ = jax.lax.scan(replay_body, agent, (steps, bits))
+        return agent, jnp.bool_(True)
+
+    def _fused_replay_loop(self, agent, buffer, bits, num_replays, hparams):
+        """The replay loop through the fused Pallas kernel (interpret off a GPU)."""
+        # Imported here: Pallas' import cost stays out of the XLA path.
+        from acerjax.kernels.replay_layout import fused_replay_one, make_spec
+
+        cfg = self.config
+        spec = make_spec(
+            self.networks,
+            self.policy,
+            k_max=cfg.k_max,
+            capacity=cfg.buffer_size,
+            num_steps=cfg.comp_steps,
+            hparams=hparams,
         )
-        return agent
+        return fused_replay_one(
+            spec,
+            self.networks,
+            agent,
+            buffer,
+            bits,
+            jnp.asarray(num_replays, jnp.int32),
+            hparams,
+            interpret=jax.default_backend() != "gpu",
+        )
 
     def _record(self, state, agent, hparams, reward, done, info):
         """Accumulate the episode; on its end write row ``count`` of the table."""

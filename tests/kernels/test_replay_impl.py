@@ -1,0 +1,110 @@
+"""``AcerConfig(replay_impl="pallas")``: make_train through the fused kernel.
+
+Two learners (fixed point and constant step-sizes) of the toy point-mass
+task train for a few dozen environment steps with the XLA replay loop and
+with the fused kernel (Pallas interpret mode on the CPU), from the same key.
+
+What must agree: the kernel differs from the XLA loop by float32 round-off
+only (tests/kernels/test_fused_replay.py bounds one launch by
+5e-6 (1 + |reference|)). The toy task is not chaotic over this horizon and
+its actions are discrete draws, so a few-ulp difference in θ does not change
+a sampled action: the trajectories are the same, episode lengths, counts and
+successes are equal, returns and step-sizes agree to 1e-5 (1 + |x|), and the
+final parameters to 1e-4 (1 + |x|) (round-off compounding through the
+fixed-point method's divisions over ~150 replay steps).
+"""
+
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from acerjax.acer import AcerConfig, AcerHParams, make_train
+from acerjax.acer.intensity import LinearRamp
+from acerjax.acer.step_rules import OptaxRule
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "acer"))
+from toy_envs import PointMass, PointParams  # noqa: E402
+
+
+class ShortPointMass(PointMass):
+    """Episodes truncated after 12 steps, so a short run finishes several."""
+
+    @property
+    def default_params(self) -> PointParams:
+        return PointParams(max_steps=12, step_size=0.2)
+
+
+def _config(**changes) -> AcerConfig:
+    fields = dict(
+        env=ShortPointMass(discrete=True),
+        hparams=AcerHParams(rho=0.5, temperature=1.0),
+        actor_hidden=5,
+        critic_hidden=6,
+        buffer_size=32,
+        k_max=6,
+        k_tail=0.01,
+        comp_steps=4,
+        intensity=LinearRamp(min_capacity=8),
+        max_episodes=8,
+        num_env_steps=48,
+    )
+    fields.update(changes)
+    return AcerConfig(**fields)
+
+
+def _batch() -> AcerHParams:
+    base = jax.tree.map(lambda x: jnp.stack([x, x]), _config().hparams)
+    return base.replace(
+        use_fixed_point=jnp.array([True, False]),
+        actor_step_size=jnp.array([1e-2, 5e-2]),
+        critic_step_size=jnp.array([1e-2, 5e-2]),
+    )
+
+
+def _train(replay_impl: str):
+    train = make_train(_config(replay_impl=replay_impl))
+    keys = jax.random.split(jax.random.key(3), 2)
+    run = jax.jit(jax.vmap(train, axis_name="learners"))
+    return jax.device_get(run(keys, _batch()))
+
+
+def test_pallas_replay_trains_as_the_xla_replay():
+    state_x, metrics_x = _train("xla")
+    state_p, metrics_p = _train("pallas")
+    count = metrics_x["episode/count"]
+    assert count.tolist() == metrics_p["episode/count"].tolist()
+    assert count.min() >= 3  # several finished episodes to compare
+    assert not metrics_x["fault/flag"].any() and not metrics_p["fault/flag"].any()
+    for name in ("episode/length", "episode/success", "train/env_steps"):
+        np.testing.assert_array_equal(metrics_p[name], metrics_x[name], err_msg=name)
+    for name in ("episode/return", "episode/actor_step_size", "train/actor_step_size"):
+        np.testing.assert_allclose(
+            metrics_p[name], metrics_x[name], rtol=1e-5, atol=1e-5, err_msg=name
+        )
+    # Replay really ran (the parameters moved) and both paths moved them alike.
+    moved = np.abs(state_x.agent.actor_params - state_p.agent.actor_params)
+    assert np.max(moved) <= 1e-4 * (1 + np.max(np.abs(state_x.agent.actor_params)))
+    init = jax.device_get(
+        jax.vmap(make_train(_config(num_env_steps=0)))(
+            jax.random.split(jax.random.key(3), 2), _batch()
+        )[0]
+    )
+    assert np.max(np.abs(state_x.agent.actor_params - init.agent.actor_params)) > 1e-3
+
+
+def test_replay_impl_default_is_xla():
+    assert _config().replay_impl == "xla"
+
+
+def test_unknown_replay_impl_names_the_field():
+    with pytest.raises(ValueError, match="replay_impl must be one of"):
+        _config(replay_impl="triton")
+
+
+def test_pallas_refuses_optax_step_rules():
+    with pytest.raises(ValueError, match="replay_impl='pallas' supports only"):
+        _config(replay_impl="pallas", step_rule=OptaxRule("adam"))
