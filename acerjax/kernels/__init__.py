@@ -10,6 +10,34 @@ Each kernel sits beside the reference it implements and is tested against it
   step for every learner in one launch; reference the learner's XLA replay
   loop (:func:`acerjax.acer.make_replay_step`).
 
-The modules are imported on demand (Pallas' import cost stays out of
-``import acerjax``).
+The fused replay is chosen with ``AcerConfig(replay_impl="pallas")``; its
+entry points are also exported here. The modules are imported on demand, on
+first attribute access (Pallas' import cost stays out of ``import acerjax``
+and ``import acerjax.kernels``).
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "fused_replay": "acerjax.kernels.replay",
+    "FusedReplaySpec": "acerjax.kernels.replay",
+    "FusedState": "acerjax.kernels.replay",
+    "fused_replay_loop": "acerjax.kernels.replay_layout",
+    "fused_replay_one": "acerjax.kernels.replay_layout",
+    "make_spec": "acerjax.kernels.replay_layout",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    # PEP 562: import the defining module only when a name is first used.
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'acerjax.kernels' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(list(globals()) + __all__)

@@ -10,10 +10,13 @@ only (tests/kernels/test_fused_replay.py bounds one launch by
 its actions are discrete draws, so a few-ulp difference in θ does not change
 a sampled action: the trajectories are the same, episode lengths, counts and
 successes are equal, returns and step-sizes agree to 1e-5 (1 + |x|), and the
-final parameters to 1e-4 (1 + |x|) (round-off compounding through the
-fixed-point method's divisions over ~150 replay steps).
+final parameters to 1e-4 (1 + |x|): round-off compounding through the
+fixed-point method's divisions over ~150 replay steps; the largest scaled
+difference measured on the CPU was 1e-5 (critic), 7e-6 (actor).
 """
 
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -24,7 +27,8 @@ import pytest
 
 from acerjax.acer import AcerConfig, AcerHParams, make_train
 from acerjax.acer.intensity import LinearRamp
-from acerjax.acer.step_rules import OptaxRule
+from acerjax.acer.step_rules import OptaxMixtureRule, OptaxRule
+from acerjax.optim import FixedPointHyperParams
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "acer"))
 from toy_envs import PointMass, PointParams  # noqa: E402
@@ -85,9 +89,11 @@ def test_pallas_replay_trains_as_the_xla_replay():
         np.testing.assert_allclose(
             metrics_p[name], metrics_x[name], rtol=1e-5, atol=1e-5, err_msg=name
         )
-    # Replay really ran (the parameters moved) and both paths moved them alike.
-    moved = np.abs(state_x.agent.actor_params - state_p.agent.actor_params)
-    assert np.max(moved) <= 1e-4 * (1 + np.max(np.abs(state_x.agent.actor_params)))
+    # Both paths moved the parameters alike (measured: 1e-5 (1 + |x|) at most).
+    for name in ("actor_params", "critic_params"):
+        x, p = getattr(state_x.agent, name), getattr(state_p.agent, name)
+        assert np.max(np.abs(p - x) / (1 + np.abs(x))) <= 1e-4, name
+    # ... and replay really ran: the parameters moved from their initial values.
     init = jax.device_get(
         jax.vmap(make_train(_config(num_env_steps=0)))(
             jax.random.split(jax.random.key(3), 2), _batch()
@@ -105,6 +111,32 @@ def test_unknown_replay_impl_names_the_field():
         _config(replay_impl="triton")
 
 
-def test_pallas_refuses_optax_step_rules():
+@pytest.mark.parametrize(
+    "rule", [OptaxRule("adam"), OptaxMixtureRule(("adam", "dog"))], ids=repr
+)
+def test_pallas_refuses_optax_step_rules(rule):
     with pytest.raises(ValueError, match="replay_impl='pallas' supports only"):
-        _config(replay_impl="pallas", step_rule=OptaxRule("adam"))
+        _config(replay_impl="pallas", step_rule=rule)
+    assert _config(step_rule=rule).replay_impl == "xla"  # the XLA path takes it
+
+
+def test_pallas_refuses_different_fixed_point_options():
+    hparams = AcerHParams(
+        rho=0.5, critic_fixed_point=FixedPointHyperParams(alpha0=0.3, scaling="decay")
+    )
+    with pytest.raises(ValueError, match="critic_fixed_point.scaling='decay'"):
+        _config(replay_impl="pallas", hparams=hparams)
+
+
+def test_kernel_exports_are_lazy():
+    # `import acerjax` (and `import acerjax.kernels`) must not pay for Pallas.
+    code = (
+        "import sys, acerjax, acerjax.kernels as k\n"
+        "assert 'jax.experimental.pallas' not in sys.modules\n"
+        "assert 'acerjax.kernels.replay' not in sys.modules\n"
+        "from acerjax.kernels import fused_replay_one, make_spec, FusedState\n"
+        "from acerjax.kernels.replay_layout import fused_replay_one as f\n"
+        "assert fused_replay_one is f and 'acerjax.kernels.replay' in sys.modules\n"
+    )
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    subprocess.run([sys.executable, "-c", code], check=True, env=env)
