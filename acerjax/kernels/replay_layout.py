@@ -57,8 +57,9 @@ def make_spec(
     ``num_warps`` defaults to 8 where a padded hidden layer has ≥ 256 units
     and 4 otherwise: the carried tiles are spread over more threads. For the
     half-cheetah's 160-unit perceptrons ptxas (deviceless, H100) reports a
-    9 KB stack frame per thread with 8 warps against 18 KB with 4; the
-    octopus kernel with 4 warps uses 255 registers and a 592-byte frame.
+    8.9 KB stack frame per thread with 8 warps against 18 KB with 4; the
+    octopus kernel with 4 warps uses 255 registers and a 1072-byte frame
+    (docs/kernels.md, "Fused replay").
     """
     if num_warps is None:
         widest = max(networks.actor.hidden, networks.critic.hidden)
