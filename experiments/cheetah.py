@@ -1,12 +1,17 @@
-"""MJX half-cheetah: fixed-point step-sizes vs constant step-sizes (Figs. 11–13).
+"""MuJoCo half-cheetah: fixed-point step-sizes vs constant step-sizes (Figs. 11–13).
 
-All learners (settings × seeds) are one vmapped program over a batched MJX
-half-cheetah (truncated episodes: 1000 steps by default, ``--time-scale``
-picks another control interval and episode length); the run is split into
-checkpointed chunks and resumes when rerun with the same flags.
+All learners (settings × seeds) are one vmapped program over a batched
+half-cheetah, truncated at the episode length of ``--time-scale``
+(``acerjax.envs.cheetah.TIME_SCALES``: ``brax``, 0.05 s × 1000 steps, or
+``paper``, 0.02 s × 250 steps); the run is split into checkpointed chunks and
+resumes when rerun with the same flags. ``--backend`` picks the physics:
+``c`` (MuJoCo's C engine, the CPU default), ``jax`` (MJX, the GPU default).
 
     python experiments/cheetah.py          # small default (5–10 min, 2 CPU cores)
-    python experiments/cheetah.py --size paper --out docs/results  # 10⁶ steps
+    python experiments/cheetah.py --size paper --out docs/results  # Section 6.2
+
+``--size paper`` is the paper's sweep: 10 seeds × {fixed point, 10⁻³, 10⁻⁴,
+10⁻⁵, 10⁻⁶} at the paper's time scale, 3500 episodes of 250 steps each.
 
 The solver default (iterations=4, ls_iterations=8) follows
 docs/bench_cheetah_solver.md: it reproduces the default solver's physics to
@@ -19,9 +24,11 @@ from __future__ import annotations
 from acerjax.acer import LinearRamp, half_cheetah_preset
 from acerjax.experiment.cli import SweepScript, pick, positive_int
 
+# env_steps None: the time scale's full budget (TIME_SCALES[...].env_steps).
 SIZES = {
     "small": dict(
         seeds=2,
+        time_scale="brax",
         env_steps=20_000,
         constants=(1e-5,),
         comp_steps=10,
@@ -30,57 +37,81 @@ SIZES = {
     ),
     "paper": dict(
         seeds=10,
-        env_steps=1_000_000,
+        time_scale="paper",
+        env_steps=None,
         constants=(1e-3, 1e-4, 1e-5, 1e-6),
         comp_steps=30,
         buffer_size=100_000,
-        chunk_steps=20_000,
+        chunk_steps=25_000,
     ),
 }
+# MJX's Warp backend is not offered: it needs warp-lang, which no extra installs.
+BACKENDS = ("auto", "jax", "c")
 
 
 def add_flags(p):
+    from acerjax.envs.cheetah import TIME_SCALES
+
     p.add_argument(
-        "--env-steps", type=positive_int, help="environment steps per learner"
+        "--env-steps",
+        type=positive_int,
+        help="environment steps per learner (default: the size's, or the time "
+        "scale's full budget)",
     )
     p.add_argument("--buffer-size", type=positive_int, help="replay database size")
     p.add_argument("--solver-iterations", type=positive_int, default=4)
     p.add_argument("--ls-iterations", type=positive_int, default=8)
     p.add_argument(
         "--time-scale",
+        choices=sorted(TIME_SCALES),
         default=None,
-        help="a preset of acerjax.envs.cheetah.TIME_SCALES: control interval and "
-        "episode length, e.g. brax (0.05 s, 1000 steps) or paper (0.02 s, 250 "
-        "steps); default: the environment's own",
+        help="control interval, episode length and episode budget: brax (0.05 s, "
+        "1000 steps, 350 episodes) or paper (0.02 s, 250 steps, 3500 episodes); "
+        "default: the size's",
+    )
+    p.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="auto",
+        help="physics: c (MuJoCo's C engine), jax (MJX) or auto (c on a CPU, "
+        "jax otherwise)",
     )
 
 
-def make_env(args):
+def make_env(args, time_scale):
     """The half-cheetah the flags describe (imports MuJoCo: only when run)."""
     from acerjax.envs.cheetah import HalfCheetah
 
-    solver = dict(
-        solver_iterations=args.solver_iterations, ls_iterations=args.ls_iterations
+    return HalfCheetah.from_time_scale(
+        time_scale,
+        solver_iterations=args.solver_iterations,
+        ls_iterations=args.ls_iterations,
+        backend=args.backend,
     )
-    if args.time_scale is None:
-        return HalfCheetah(**solver)
-    # An unknown name is a ValueError: the scaffold reports it as a flag error.
-    return HalfCheetah.from_time_scale(args.time_scale, **solver)
+
+
+def build_config(args, size):
+    """The learner config of the flags and size: the preset at the time scale."""
+    time_scale = pick(args, size, "time_scale")
+    config = half_cheetah_preset(
+        make_env(args, time_scale),
+        time_scale=time_scale,
+        comp_steps=pick(args, size, "comp_steps"),
+        buffer_size=pick(args, size, "buffer_size"),
+        intensity=LinearRamp(min_capacity=100),
+    )
+    env_steps = pick(args, size, "env_steps") or config.num_env_steps
+    # A budget beyond the time scale's needs room for its extra episodes.
+    episode_length = int(config.env.default_params.max_steps)
+    max_episodes = max(config.max_episodes, -(-env_steps // episode_length))
+    return config.replace(max_episodes=max_episodes, num_env_steps=env_steps)
 
 
 def build_spec(args, size):
     # Imported here: --help and flag errors need neither orbax nor matplotlib.
     from acerjax.experiment.sweep import SweepSpec
 
-    env_steps = pick(args, size, "env_steps")
-    env = make_env(args)
-    config = half_cheetah_preset(
-        env,
-        comp_steps=pick(args, size, "comp_steps"),
-        buffer_size=pick(args, size, "buffer_size"),
-        intensity=LinearRamp(min_capacity=100),
-        max_episodes=env_steps // int(env.default_params.max_steps) + 2,
-    )
+    config = build_config(args, size)
     return SweepSpec(
         name="cheetah",
         config=config,
@@ -88,7 +119,7 @@ def build_spec(args, size):
         include_fixed_point=not args.no_fixed_point,
         seeds=pick(args, size, "seeds"),
         episodes=None,
-        env_steps=env_steps,
+        env_steps=config.num_env_steps,
         chunk_steps=pick(args, size, "chunk_steps"),
         seed=args.seed,
     )

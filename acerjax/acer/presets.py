@@ -58,7 +58,9 @@ def octopus_preset(env: Environment | None = None, **overrides: Any) -> AcerConf
     return AcerConfig(**fields)
 
 
-def half_cheetah_preset(env: Environment | None = None, **overrides: Any) -> AcerConfig:
+def half_cheetah_preset(
+    env: Environment | None = None, time_scale: str = "brax", **overrides: Any
+) -> AcerConfig:
     """The half-cheetah setting of Section 6.2.3, adapted to actions in [−1, 1].
 
     N_A = N_C = 160, γ = α = 0.99, ρ = 0.9, b = 2, N = 10⁵, min_capacity = 100,
@@ -69,17 +71,35 @@ def half_cheetah_preset(env: Environment | None = None, **overrides: Any) -> Ace
     of a given policy unchanged (|μ| − 30 = 30 (|μ'| − 1)). ``k_max = 87``: the
     least m with 0.9^(m+1) < 10⁻⁴.
 
+    The episode budget comes from the time scale
+    (:data:`acerjax.envs.cheetah.TIME_SCALES`): ``max_episodes`` its
+    episodes and ``num_env_steps`` its control steps, e.g. 3500 episodes of
+    250 steps (8.75·10⁵) for ``"paper"``, 350 of 1000 for ``"brax"``.
+
     Args:
-      env: the environment (default ``acerjax.envs.cheetah.HalfCheetah()``).
+      env: the environment (default
+        ``HalfCheetah.from_time_scale(time_scale)``); a given environment
+        should step at the same time scale, as the budget follows
+        ``time_scale``.
+      time_scale: a key of :data:`acerjax.envs.cheetah.TIME_SCALES`.
       **overrides: static fields to change.
+
+    Raises:
+      ValueError: an unknown ``time_scale``.
 
     Returns:
       The validated :class:`AcerConfig`.
     """
-    if env is None:
-        from acerjax.envs import cheetah
+    # Imported here: the octopus preset must not need MuJoCo.
+    from acerjax.envs import cheetah
 
-        env = cheetah.HalfCheetah()
+    if time_scale not in cheetah.TIME_SCALES:
+        raise ValueError(
+            f"time_scale must be one of {list(cheetah.TIME_SCALES)}, got {time_scale!r}"
+        )
+    scale = cheetah.TIME_SCALES[time_scale]
+    if env is None:
+        env = cheetah.HalfCheetah.from_time_scale(time_scale)
     hparams = AcerHParams(
         gamma=0.99,
         alpha=0.99,
@@ -103,8 +123,8 @@ def half_cheetah_preset(env: Environment | None = None, **overrides: Any) -> Ace
         k_max=k_max_for_tail(0.9),
         comp_steps=30,
         intensity=LinearRamp(min_capacity=100),
-        max_episodes=4000,
-        num_env_steps=1_000_000,
+        max_episodes=scale.episodes,
+        num_env_steps=scale.env_steps,
     )
     fields.update(overrides)
     return AcerConfig(**fields)

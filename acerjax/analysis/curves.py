@@ -3,8 +3,12 @@
 The sweep scripts write one CSV row per finished episode of every learner with
 the columns of :data:`CURVE_COLUMNS`. This module turns those rows into the
 curves of the paper's figures: across-seed mean and one-sigma spread of the
-return, the success ratio ("efficiency", Fig. 6) and the duration (Figs. 7–8),
-and the geometric mean of the step-sizes (eq. 21, Figs. 9 and 13).
+return, the reward per step (return / duration; the half-cheetah's forward
+speed in m/s less the control cost, Figs. 11–12), the success ratio
+("efficiency", Fig. 6) and the duration (Figs. 7–8), and the geometric mean of
+the step-sizes (eq. 21, Figs. 9 and 13). CSVs written before the
+``reward_per_step`` column existed still load: it is derived from the return
+and the length.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ CURVE_COLUMNS = (
     "episode",
     "return",
     "length",
+    "reward_per_step",
     "success",
     "actor_step_size",
     "critic_step_size",
@@ -54,6 +59,8 @@ class SettingCurves:
       return_mean, return_std: ``[E]`` across-seed mean / std of the return.
       success: ``[E]`` fraction of runs whose episode reached the goal.
       length_mean, length_std: ``[E]`` across-seed mean / std of the duration.
+      reward_per_step_mean, reward_per_step_std: ``[E]`` across-seed mean / std
+        of return / duration (for the half-cheetah, about its speed in m/s).
       actor_step_size, critic_step_size: ``[E]`` geometric means across seeds.
     """
 
@@ -67,6 +74,17 @@ class SettingCurves:
     length_std: np.ndarray
     actor_step_size: np.ndarray
     critic_step_size: np.ndarray
+    reward_per_step_mean: np.ndarray
+    reward_per_step_std: np.ndarray
+
+
+# The columns read from a CSV; reward_per_step is derived from them.
+_READ_COLUMNS = tuple(c for c in CURVE_COLUMNS[3:] if c != "reward_per_step")
+
+
+def reward_per_step(episode_return: float, length: int) -> float:
+    """``return / length``: the mean reward of one episode (0 for length 0)."""
+    return float(episode_return) / length if length > 0 else 0.0
 
 
 def read_curves_csv(path: str | pathlib.Path) -> list[dict[str, str]]:
@@ -121,12 +139,17 @@ def learning_curves(
         by_setting.setdefault(str(r["setting"]), []).append(r)
     curves = {}
     for setting, rs in by_setting.items():
-        tables = {c: _table(rs, c) for c in CURVE_COLUMNS[3:]}
+        tables = {c: _table(rs, c) for c in _READ_COLUMNS}
+        with np.errstate(invalid="ignore", divide="ignore"):
+            tables["reward_per_step"] = np.where(
+                tables["length"] > 0, tables["return"] / tables["length"], 0.0
+            )
         complete = ~np.isnan(tables["return"]).any(axis=0)
         episodes = int(np.argmin(complete)) if not complete.all() else complete.size
         t = {c: v[:, :episodes] for c, v in tables.items()}
         ret, length = _smooth(t["return"], smooth), _smooth(t["length"], smooth)
         success = _smooth(t["success"], smooth)
+        per_step = _smooth(t["reward_per_step"], smooth)
         log_a = _smooth(np.log(np.clip(t["actor_step_size"], 1e-300, None)), smooth)
         log_c = _smooth(np.log(np.clip(t["critic_step_size"], 1e-300, None)), smooth)
         curves[setting] = SettingCurves(
@@ -140,5 +163,7 @@ def learning_curves(
             length_std=length.std(0),
             actor_step_size=geometric_mean(np.exp(log_a), axis=0),
             critic_step_size=geometric_mean(np.exp(log_c), axis=0),
+            reward_per_step_mean=per_step.mean(0),
+            reward_per_step_std=per_step.std(0),
         )
     return curves

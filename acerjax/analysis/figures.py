@@ -50,6 +50,7 @@ def plot_sweep(
     prefix: str,
     x_label: str = "episode",
     with_success: bool = True,
+    with_reward_per_step: bool = False,
     diverged: Collection[str] = (),
     title: str = "",
 ) -> list[pathlib.Path]:
@@ -61,6 +62,8 @@ def plot_sweep(
       prefix: file-name prefix, e.g. ``"octopus"``.
       x_label: label of the x axis.
       with_success: draw the efficiency figure (octopus; the cheetah has no goal).
+      with_reward_per_step: draw the reward-per-step figures (half-cheetah,
+        Figs. 11–12: return / duration, i.e. about the forward speed in m/s).
       diverged: settings whose every run became non-finite and was frozen
         (fault isolation): listed in the legends as "(all runs diverged)"
         with no curve, rather than drawn from the few episodes they finished.
@@ -69,7 +72,9 @@ def plot_sweep(
 
     Returns:
       The paths written: ``{prefix}_return``, ``_efficiency``, ``_duration``,
-      ``_duration_fp`` (one-sigma band), ``_return_fp`` and ``_step_sizes``.
+      ``_duration_fp`` (one-sigma band), ``_return_fp`` and ``_step_sizes``;
+      with ``with_reward_per_step`` also ``_reward_per_step`` (every setting,
+      one-sigma bands) and ``_reward_per_step_fp``.
     """
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -108,12 +113,39 @@ def plot_sweep(
     legend(ax)
     paths.append(_save(fig, out, f"{prefix}_duration", title))
 
+    per_step_label = "average reward per step"
+    if with_reward_per_step:
+        fig = Figure(figsize=(6, 4))
+        ax = fig.subplots()
+        for c in ordered:
+            (line,) = ax.plot(c.episode, c.reward_per_step_mean, **_style(c))
+            ax.fill_between(
+                c.episode,
+                c.reward_per_step_mean - c.reward_per_step_std,
+                c.reward_per_step_mean + c.reward_per_step_std,
+                color=line.get_color(),
+                alpha=0.15,
+            )
+        ax.set(xlabel=x_label, ylabel=per_step_label + " (bands: one sigma)")
+        legend(ax)
+        paths.append(_save(fig, out, f"{prefix}_reward_per_step", title))
+
     if _FIXED_POINT in curves:
         fp = curves[_FIXED_POINT]
-        for name, mean, std, label in (
+        bands = [
             ("duration_fp", fp.length_mean, fp.length_std, "duration [steps]"),
             ("return_fp", fp.return_mean, fp.return_std, "episode return"),
-        ):
+        ]
+        if with_reward_per_step:
+            bands.append(
+                (
+                    "reward_per_step_fp",
+                    fp.reward_per_step_mean,
+                    fp.reward_per_step_std,
+                    per_step_label,
+                )
+            )
+        for name, mean, std, label in bands:
             fig = Figure(figsize=(6, 4))
             ax = fig.subplots()
             ax.plot(fp.episode, mean, color="black", label="fixed point (mean)")

@@ -50,7 +50,7 @@ import numpy as np
 
 from acerjax.acer import AcerConfig, hparam_grid, make_learner
 from acerjax.analysis import CURVE_COLUMNS, learning_curves, plot_sweep
-from acerjax.analysis.curves import read_curves_csv
+from acerjax.analysis.curves import read_curves_csv, reward_per_step
 from acerjax.experiment.csvlog import CsvLogger, merge_logs
 from acerjax.experiment.progress import ChunkProgress
 from acerjax.experiment.runner import RunResult, run_chunks
@@ -187,6 +187,9 @@ def _episode_rows(names, seed_of, learners, metrics, episodes, *, with_learner):
                     "episode": e,
                     "return": float(tables["return"][j, e]),
                     "length": int(tables["length"][j, e]),
+                    "reward_per_step": reward_per_step(
+                        tables["return"][j, e], int(tables["length"][j, e])
+                    ),
                     "success": bool(tables["success"][j, e]),
                     "actor_step_size": float(tables["actor_step_size"][j, e]),
                     "critic_step_size": float(tables["critic_step_size"][j, e]),
@@ -525,6 +528,7 @@ def finish(
             out / "figures",
             prefix=spec.name,
             with_success=spec.episodes is not None,
+            with_reward_per_step=spec.episodes is None,
             diverged=all_faulted(names, s["fault"]),
             title=figure_title(spec, batch, smooth),
         )

@@ -12,6 +12,7 @@ from acerjax.analysis import (
     plot_sweep,
     read_curves_csv,
 )
+from acerjax.analysis.curves import reward_per_step
 
 
 def _rows():
@@ -28,7 +29,17 @@ def _rows():
                 dict(
                     zip(
                         CURVE_COLUMNS,
-                        (setting, seed, e, ret, length, bool(success), a, c),
+                        (
+                            setting,
+                            seed,
+                            e,
+                            ret,
+                            length,
+                            ret / length,
+                            bool(success),
+                            a,
+                            c,
+                        ),
                         strict=True,
                     )
                 )
@@ -51,7 +62,27 @@ def test_curves_average_over_seeds_and_truncate_to_complete_episodes():
     assert fp.length_mean[0] == pytest.approx(450.0)
     assert fp.actor_step_size[0] == pytest.approx(np.sqrt(0.5 * 0.125))
     assert fp.success[0] == 0.0
+    # -10/500 and -20/400: mean -0.035, std 0.015.
+    assert fp.reward_per_step_mean[0] == pytest.approx(-0.035)
+    assert fp.reward_per_step_std[0] == pytest.approx(0.015)
     assert curves["const_1e-02"].return_mean.tolist() == [-30.0]
+
+
+def test_reward_per_step_is_return_over_length():
+    assert reward_per_step(-30.0, 500) == pytest.approx(-0.06)
+    assert reward_per_step(5.0, 0) == 0.0
+
+
+def test_a_csv_without_the_reward_per_step_column_still_loads(tmp_path):
+    old = [c for c in CURVE_COLUMNS if c != "reward_per_step"]
+    path = tmp_path / "old.csv"
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=old, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(_rows())
+    assert "reward_per_step" not in read_curves_csv(path)[0]
+    fp = learning_curves(read_curves_csv(path), smooth=1)["fixed_point"]
+    assert fp.reward_per_step_mean[0] == pytest.approx(-0.035)
 
 
 def test_smoothing_is_a_trailing_mean():
@@ -74,6 +105,25 @@ def test_csv_round_trip_and_figures(tmp_path):
     assert len(paths) == 6
     for p in paths:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 5000
+    cheetah = plot_sweep(
+        curves,
+        tmp_path / "fig",
+        prefix="cheetah",
+        with_success=False,
+        with_reward_per_step=True,
+    )
+    assert sorted(p.name for p in cheetah) == sorted(
+        f"cheetah_{n}.png"
+        for n in (
+            "return",
+            "duration",
+            "reward_per_step",
+            "duration_fp",
+            "return_fp",
+            "reward_per_step_fp",
+            "step_sizes",
+        )
+    )
 
 
 def test_diverged_settings_get_a_legend_entry_and_no_curve(tmp_path, monkeypatch):

@@ -93,6 +93,44 @@ def test_cheetah_flags_are_checked_without_building_the_env(capsys):
         assert info.value.code == 2
         assert f"argument {flag}: must be >= 1" in capsys.readouterr().err
     assert cheetah.parser().parse_args(["--time-scale", "paper"]).time_scale == "paper"
+    for argv, flag in (
+        (["--time-scale", "slow"], "--time-scale"),
+        (["--backend", "warp"], "--backend"),
+    ):
+        with pytest.raises(SystemExit) as info:
+            cheetah.parser().parse_args(argv)
+        assert info.value.code == 2
+        assert f"argument {flag}: invalid choice" in capsys.readouterr().err
+
+
+def test_cheetah_time_scale_and_backend_reach_the_env():
+    module = _load("cheetah")
+    p = module.SCRIPT.parser()
+    args = p.parse_args(["--time-scale", "paper", "--backend", "jax"])
+    config = module.build_config(args, module.SIZES["small"])
+    env = config.env
+    assert (env.backend, env.frame_skip, env.default_params.max_steps) == (
+        "jax",
+        2,
+        250,
+    )
+    # The small size's 20 000 steps in a table with room for the paper's 3500.
+    assert (config.num_env_steps, config.max_episodes) == (20_000, 3500)
+    args = p.parse_args(["--env-steps", "1000000", "--backend", "c"])
+    config = module.build_config(args, module.SIZES["small"])
+    assert (config.env.backend, config.env.frame_skip) == ("c", 5)
+    assert (config.num_env_steps, config.max_episodes) == (1_000_000, 1000)
+
+
+def test_cheetah_paper_size_is_the_papers_sweep():
+    module = _load("cheetah")
+    args = module.SCRIPT.parser().parse_args(["--size", "paper"])
+    spec = module.build_spec(args, module.SIZES["paper"])
+    assert (spec.seeds, spec.include_fixed_point) == (10, True)
+    assert spec.constants == (1e-3, 1e-4, 1e-5, 1e-6)
+    assert spec.env_steps == 3500 * 250 and spec.config.max_episodes == 3500
+    assert (spec.config.comp_steps, spec.config.buffer_size) == (30, 100_000)
+    assert spec.config.env.frame_skip == 2
 
 
 def test_a_user_sees_one_line_and_status_2():

@@ -72,6 +72,8 @@ def test_one_row_per_finished_episode_and_early_stop(full_run):
     # constants log their constant step-size).
     for r in rows:
         assert int(r["length"]) >= 1
+        expected = float(r["return"]) / int(r["length"])
+        assert float(r["reward_per_step"]) == pytest.approx(expected, rel=1e-6)
         if r["setting"] == "const_1e-02":
             assert float(r["actor_step_size"]) == pytest.approx(1e-2)
 
