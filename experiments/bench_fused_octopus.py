@@ -28,11 +28,17 @@ import contextlib
 import datetime
 import functools
 import json
+import os
 import pathlib
 import platform
 import re
 import sys
 import time
+
+# Deviceless compiles on a machine without CUDA libraries: the CUDA
+# plugin's start-up check of cuDNN/cuBLAS would disable it, and compiling
+# needs neither.
+os.environ.setdefault("JAX_SKIP_CUDA_CONSTRAINTS_CHECK", "1")
 
 import jax
 import jax.numpy as jnp

@@ -42,8 +42,14 @@ import dataclasses
 import datetime
 import json
 import math
+import os
 import platform
 import time
+
+# Deviceless compiles on a machine without CUDA libraries: the CUDA
+# plugin's start-up check of cuDNN/cuBLAS would disable it, and compiling
+# needs neither.
+os.environ.setdefault("JAX_SKIP_CUDA_CONSTRAINTS_CHECK", "1")
 
 import jax
 import jax.numpy as jnp

@@ -26,7 +26,13 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import os
 import pathlib
+
+# Deviceless compiles on a machine without CUDA libraries: the CUDA
+# plugin's start-up check of cuDNN/cuBLAS would disable it, and compiling
+# needs neither.
+os.environ.setdefault("JAX_SKIP_CUDA_CONSTRAINTS_CHECK", "1")
 
 import jax
 

@@ -8,7 +8,12 @@ functions through module/session fixtures on top of that.
 import os
 import pathlib
 
-import jax
+# jax's CUDA plugin (test extra, for the deviceless H100 compiles) checks at
+# start-up that cuDNN, cuBLAS, ... load; compiling needs none of them, and a
+# CPU machine has none, so the check would disable the plugin.
+os.environ.setdefault("JAX_SKIP_CUDA_CONSTRAINTS_CHECK", "1")
+
+import jax  # noqa: E402
 
 _CACHE = os.environ.get(
     "ACERJAX_JAX_CACHE", str(pathlib.Path(__file__).resolve().parents[1] / ".jax_cache")
