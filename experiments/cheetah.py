@@ -99,6 +99,7 @@ def build_config(args, size):
         comp_steps=pick(args, size, "comp_steps"),
         buffer_size=pick(args, size, "buffer_size"),
         intensity=LinearRamp(min_capacity=100),
+        replay_impl=args.replay_impl,
     )
     env_steps = pick(args, size, "env_steps") or config.num_env_steps
     # A budget beyond the time scale's needs room for its extra episodes.

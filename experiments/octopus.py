@@ -59,6 +59,7 @@ def build_spec(args, size):
         comp_steps=pick(args, size, "comp_steps"),
         intensity=LinearRamp(min_capacity=size["min_capacity"]),
         max_episodes=episodes + 50,
+        replay_impl=args.replay_impl,
     )
     return SweepSpec(
         name="octopus",

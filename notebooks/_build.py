@@ -718,7 +718,7 @@ display(Image(filename=str(second.figures[0])))
 ## Octopus arm at paper size (paper Figs. 5–9)
 
 `docs/results/octopus_curves.csv` is the full sweep: 10 seeds × (fixed point,
-β = 10⁻¹…10⁻⁴), 240 episodes, run on an H100 with `scripts/gpu_octopus_sweep.sh`
+β = 10⁻¹…10⁻⁴), 240 episodes, run on an H100 with `scripts/gpu_sweep.sh octopus`
 (`docs/RESULTS.md` has the device, date and wall-clock). The cell below
 checks the paper's central claim stage by stage: for each block of 60
 episodes, the fixed point's mean return against every constant, with the

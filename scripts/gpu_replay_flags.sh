@@ -5,7 +5,7 @@
 # also capture the scan loops (WHILE/CONDITIONAL).
 # Writes one JSON per flag set to $OUT and the fastest set's flags (replay µs
 # at 50 learners) to runs/best_xla_flags and $OUT/best_xla_flags, which
-# gpu_octopus_sweep.sh reads when XLA_FLAGS is unset. Usage on the device:
+# gpu_sweep.sh reads when XLA_FLAGS is unset. Usage on the device:
 #   bash scripts/gpu_replay_flags.sh [extra bench_replay.py flags]
 set -u
 export PYTHONPATH=$PWD PYTHONUNBUFFERED=1

@@ -124,6 +124,13 @@ class SweepScript:
         p.add_argument(
             "--chunk-steps", type=positive_int, help="env steps per checkpoint"
         )
+        p.add_argument(
+            "--replay-impl",
+            choices=("xla", "pallas"),
+            default="xla",
+            help="the replay step: the XLA reference or the fused Pallas kernel "
+            "(docs/kernels.md; interpret mode, slow, off a GPU)",
+        )
         p.add_argument("--out", default=None, help="results folder")
         p.add_argument("--ckpt-dir", default=None, help="checkpoint folder")
         p.add_argument(

@@ -122,6 +122,20 @@ def test_cheetah_time_scale_and_backend_reach_the_env():
     assert (config.num_env_steps, config.max_episodes) == (1_000_000, 1000)
 
 
+def test_replay_impl_reaches_the_learner_config(octopus, capsys):
+    _, spec, _ = octopus.parse(["--replay-impl", "pallas"])
+    assert spec.config.replay_impl == "pallas"
+    _, spec, _ = octopus.parse([])
+    assert spec.config.replay_impl == "xla"  # the reference is the default
+    module = _load("cheetah")
+    args = module.SCRIPT.parser().parse_args(["--replay-impl", "pallas"])
+    assert module.build_config(args, module.SIZES["small"]).replay_impl == "pallas"
+    with pytest.raises(SystemExit) as info:
+        octopus.parse(["--replay-impl", "triton"])
+    assert info.value.code == 2
+    assert "argument --replay-impl: invalid choice" in capsys.readouterr().err
+
+
 def test_cheetah_paper_size_is_the_papers_sweep():
     module = _load("cheetah")
     args = module.SCRIPT.parser().parse_args(["--size", "paper"])
