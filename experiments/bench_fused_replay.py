@@ -38,7 +38,6 @@ Usage (one device call, ≤ 9 minutes)::
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import datetime
 import json
 import math
@@ -54,6 +53,7 @@ os.environ.setdefault("JAX_SKIP_CUDA_CONSTRAINTS_CHECK", "1")
 import jax
 import jax.numpy as jnp
 import numpy as np
+from bench_replay import PRESETS, Sizes  # the presets' sizes, one table
 
 from acerjax.acer import (
     AcerHParams,
@@ -68,7 +68,7 @@ from acerjax.acer import (
     replay_bits,
 )
 from acerjax.acer.replay import ReplayBuffer
-from acerjax.envs.base import BoxActions, DiscreteActions
+from acerjax.envs.base import DiscreteActions
 from acerjax.kernels.replay import fused_replay
 from acerjax.kernels.replay_layout import (
     fused_replay_loop,
@@ -80,25 +80,6 @@ from acerjax.kernels.replay_layout import (
 
 # H100 SXM peaks (NVIDIA datasheet): FP32 non-tensor FLOP/s, HBM3 bytes/s.
 PEAK_FLOPS, PEAK_BYTES = 67e12, 3.35e12
-
-
-@dataclasses.dataclass(frozen=True)
-class Sizes:
-    """A preset's sizes (the paper's settings, acerjax.acer.presets)."""
-
-    observation_size: int
-    action_space: DiscreteActions | BoxActions
-    actor_hidden: int
-    critic_hidden: int
-    buffer_size: int
-    rho: float
-    comp_steps: int
-
-
-PRESETS = {
-    "octopus": Sizes(12, DiscreteActions(6), 50, 100, 10_000, 0.8, 100),
-    "cheetah": Sizes(17, BoxActions(6, -1.0, 1.0), 160, 160, 100_000, 0.9, 30),
-}
 
 
 def filled_buffers(sizes: Sizes, layout: TransitionLayout, key, learners: int):

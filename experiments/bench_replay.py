@@ -65,11 +65,12 @@ class Sizes:
     critic_hidden: int
     buffer_size: int
     rho: float
+    comp_steps: int  # replay steps per environment step
 
 
 PRESETS = {
-    "octopus": Sizes(12, DiscreteActions(6), 50, 100, 10_000, 0.8),
-    "cheetah": Sizes(17, BoxActions(6, -1.0, 1.0), 160, 160, 100_000, 0.9),
+    "octopus": Sizes(12, DiscreteActions(6), 50, 100, 10_000, 0.8, 100),
+    "cheetah": Sizes(17, BoxActions(6, -1.0, 1.0), 160, 160, 100_000, 0.9, 30),
 }
 
 
