@@ -135,14 +135,9 @@ def time_row(impl, batch, dtype, steps, repeats, launch=(None, None)):
 
 def deviceless_row(target: str, batch: int, dtype: str) -> dict:
     """Kernels of the fused control step compiled for ``target`` (no GPU)."""
-    from jax.experimental import topologies
+    from gpu_kernels import target_device  # a sibling script: imported on use
 
-    topology = topologies.get_topology_desc(
-        platform="cuda",
-        target_config=pathlib.Path(target).read_text(),
-        topology="1x1x1",
-    )
-    device = topology.devices[0]
+    device = target_device(target)
     sharding = jax.sharding.SingleDeviceSharding(device)
     with _x64(dtype):
         # Concrete values only off the target device (nothing can run on it).

@@ -11,6 +11,7 @@ skipped only where it is absent.
 import importlib.util
 import pathlib
 import re
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -44,12 +45,12 @@ def _needs_cuda_plugin():
 
 
 def _h100():
-    from jax.experimental import topologies
-
-    topology = topologies.get_topology_desc(
-        platform="cuda", target_config=H100.read_text(), topology="1x1x1"
-    )
-    return topology.devices[0]
+    sys.path.insert(0, str(H100.parents[1]))  # experiments/
+    try:
+        from gpu_kernels import target_device
+    finally:
+        sys.path.remove(str(H100.parents[1]))
+    return target_device(str(H100))
 
 
 def _compiled_text(spec: FusedReplaySpec, learners: int) -> str:
