@@ -29,7 +29,11 @@ from acerjax.acer.policies import (
     SoftmaxPolicy,
     make_policy,
 )
-from acerjax.acer.presets import half_cheetah_preset, octopus_preset
+from acerjax.acer.presets import (
+    half_cheetah_preset,
+    octopus_preset,
+    paper_half_cheetah_preset,
+)
 from acerjax.acer.replay import (
     ReplayBuffer,
     Transition,
@@ -122,6 +126,7 @@ __all__ = [
     "make_train",
     "offset_from_bits",
     "octopus_preset",
+    "paper_half_cheetah_preset",
     "randomized_truncated_coefficient",
     "read_window",
     "replay_bits",

@@ -100,6 +100,53 @@ def half_cheetah_preset(
     scale = cheetah.TIME_SCALES[time_scale]
     if env is None:
         env = cheetah.HalfCheetah.from_time_scale(time_scale)
+    return _section_6_2(
+        env,
+        max_episodes=scale.episodes,
+        num_env_steps=scale.env_steps,
+        overrides=overrides,
+    )
+
+
+def paper_half_cheetah_preset(
+    env: Environment | None = None, **overrides: Any
+) -> AcerConfig:
+    """Section 6.2.3 on the paper's own half-cheetah (dotRL's simulator).
+
+    The learner of :func:`half_cheetah_preset` (N_A = N_C = 160, σ = 5,
+    γ = α = 0.99, ρ = 0.9, b = 2, N = 10⁵, min_capacity = 100, comp_steps =
+    30, α₀ = 0.2 / 0.3) with the same 1/30 scaling: dotRL's agent divides its
+    ±30 actions by 30 before the environment sees them
+    (``ActorCriticAgent.cs`` ``actionScaler``), exactly as here. Budget: the
+    paper's 3500 episodes of 250 steps on average (8.75·10⁵ steps, 17 500 s);
+    dotRL's episodes run up to 500 steps, so fewer episodes fill it.
+
+    Args:
+      env: the environment (default
+        ``acerjax.envs.paper_cheetah.PaperHalfCheetah()``, which needs
+        ``jax_enable_x64``).
+      **overrides: static fields to change.
+
+    Returns:
+      The validated :class:`AcerConfig`.
+    """
+    if env is None:
+        from acerjax.envs.paper_cheetah import PaperHalfCheetah
+
+        env = PaperHalfCheetah()
+    return _section_6_2(
+        env, max_episodes=3500, num_env_steps=3500 * 250, overrides=overrides
+    )
+
+
+def _section_6_2(
+    env: Environment,
+    *,
+    max_episodes: int,
+    num_env_steps: int,
+    overrides: dict[str, Any],
+) -> AcerConfig:
+    """The half-cheetah learner of Section 6.2.3, actions scaled by 1/30."""
     hparams = AcerHParams(
         gamma=0.99,
         alpha=0.99,
@@ -123,8 +170,8 @@ def half_cheetah_preset(
         k_max=k_max_for_tail(0.9),
         comp_steps=30,
         intensity=LinearRamp(min_capacity=100),
-        max_episodes=scale.episodes,
-        num_env_steps=scale.env_steps,
+        max_episodes=max_episodes,
+        num_env_steps=num_env_steps,
     )
     fields.update(overrides)
     return AcerConfig(**fields)

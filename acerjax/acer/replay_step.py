@@ -298,7 +298,8 @@ def actor_coefficient(
             alpha=hparams.alpha,
             b=hparams.b,
         )
-        return acc, jax.lax.dynamic_update_slice(values, v, (0, 0, start))
+        zero = jnp.int32(0)  # int32 like start, also under jax_enable_x64
+        return acc, jax.lax.dynamic_update_slice(values, v, (zero, zero, start))
 
     acc = CoefficientSum.empty((thetas.shape[0],))
     values = jnp.zeros((nus.shape[0], 2, num_rows), jnp.float32)
