@@ -1,0 +1,1 @@
+"""dotRL's half-cheetah (Wawrzyński 2009) in pure JAX."""
