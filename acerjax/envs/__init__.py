@@ -12,8 +12,9 @@ from acerjax.envs.wrappers import AutoResetState, AutoResetWrapper
 # The paper's half-cheetah (dotRL's simulator) needs no MuJoCo, only
 # jax_enable_x64 when it is built. The MJX half-cheetah lives in
 # ``acerjax.envs.cheetah`` and is not imported here: it needs the optional
-# ``mjx`` extra, and importing it loads MuJoCo/MJX/Brax (seconds). Without the extra, importing it raises an
-# ImportError that names ``pip install 'acerjax[mjx]'`` (acerjax._extras).
+# ``mjx`` extra, and importing it loads MuJoCo/MJX/Brax (seconds). Without
+# the extra, importing it raises an ImportError that names
+# ``pip install 'acerjax[mjx]'`` (acerjax._extras).
 __all__ = [
     "AutoResetState",
     "AutoResetWrapper",

@@ -1,22 +1,19 @@
 """Drawings of the octopus arm like Fig. 4 of the paper: PNG frames and GIF rollouts.
 
-Host-side only (NumPy, matplotlib with the Agg canvas, pillow); nothing here is
-traced by JAX. Compartments are drawn as polygons (the last one highlighted),
-the goal as a point.
+Host-side only (NumPy, matplotlib, pillow through :mod:`acerjax.envs.figures`);
+nothing here is traced by JAX. Compartments are drawn as polygons (the last
+one highlighted), the goal as a point.
 """
 
 from __future__ import annotations
 
-import io
 import os
 from collections.abc import Sequence
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 from matplotlib.patches import Polygon
-from PIL import Image
 
+from acerjax.envs import figures
 from acerjax.envs.octopus import constants
 
 _LIMITS = ((-2.0, 12.0), (-7.0, 7.0))
@@ -49,19 +46,13 @@ def _draw(ax, positions: np.ndarray, goal: np.ndarray | None, title: str | None)
         ax.set_title(title)
 
 
-def _figure(size: tuple[float, float], dpi: int) -> tuple[Figure, FigureCanvasAgg]:
-    fig = Figure(figsize=size, dpi=dpi)
-    return fig, FigureCanvasAgg(fig)
-
-
 def render_frame(
     positions, goal=None, *, title: str | None = None, size=(5.0, 5.0), dpi: int = 80
 ) -> np.ndarray:
     """The arm (``[22, 2]`` positions) and goal as an RGB image ``[H, W, 3]`` uint8."""
-    fig, canvas = _figure(size, dpi)
-    _draw(fig.add_subplot(), positions, goal, title)
-    canvas.draw()
-    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+    return figures.render_rgb(
+        lambda ax: _draw(ax, positions, goal, title), size=size, dpi=dpi
+    )
 
 
 def save_png(
@@ -83,13 +74,9 @@ def save_png(
     Returns:
       ``str(path)``.
     """
-    fig, canvas = _figure(size, dpi)
-    _draw(fig.add_subplot(), positions, goal, title)
-    buffer = io.BytesIO()
-    canvas.print_png(buffer)
-    with open(path, "wb") as f:
-        f.write(buffer.getvalue())
-    return str(path)
+    return figures.write_png(
+        path, lambda ax: _draw(ax, positions, goal, title), size=size, dpi=dpi
+    )
 
 
 def save_gif(
@@ -122,22 +109,14 @@ def save_gif(
     goals = None if goal is None else np.asarray(goal)
     if goals is not None and goals.ndim == 1:
         goals = np.broadcast_to(goals, (positions.shape[0], 2))
-    frames = []
-    for t in range(0, positions.shape[0], stride):
-        title = titles[t] if titles is not None else f"step {t}"
-        image = render_frame(
+    frames = (
+        render_frame(
             positions[t],
             None if goals is None else goals[t],
-            title=title,
+            title=titles[t] if titles is not None else f"step {t}",
             size=size,
             dpi=dpi,
         )
-        frames.append(Image.fromarray(image).quantize(colors=64))
-    frames[0].save(
-        path,
-        save_all=True,
-        append_images=frames[1:],
-        duration=max(1, round(1000 / fps)),
-        loop=0,
+        for t in range(0, positions.shape[0], stride)
     )
-    return str(path)
+    return figures.write_gif(path, frames, fps=fps)

@@ -1,4 +1,4 @@
-"""The 31 state variables of dotRL's half-cheetah, and the standardisation its networks use.
+"""The 31 state variables of dotRL's half-cheetah and its networks' standardisation.
 
 :func:`raw_observation` is ``HalfCheetah.cs`` ``UpdateCurrentState``, an exact
 function of the walker state (joints 0 and 9 are the back and front paws, 3
@@ -48,9 +48,7 @@ NAMES = (
     "joint9.y",
     "joint9.vy",
     "joint9.is_standing",
-) + tuple(
-    f"link{k}.{name}" for k in OBSERVED_LINKS for name in ("r.x", "r.y", "omega")
-)
+) + tuple(f"link{k}.{name}" for k in OBSERVED_LINKS for name in ("r.x", "r.y", "omega"))
 
 # HalfCheetah.cs GetEnvironmentDescription: average and standardDeviation.
 OBS_MEAN = np.array([0.1, 0, 0.5, 0.6, 1, 0, 0, 0.1, 0, 0.5] + [0.0] * 21)

@@ -3,13 +3,13 @@
 Per control step, from the walker state after it (``v``, ``y`` of joint i
 written ``v_i``, ``y_i``; joints 0 and 9 are the paws, 3 and 4 the trunk):
 
-    r = clip_penalty                               (−Σ_substeps 0.05 |clip(u) − u| dt/0.02)
-      + speed                                      speed = ½ (v_x,3 + v_x,4)
-      − overload_penalty · Σ_{i ∈ p} min(|τ_i|, max_tau)   (τ_i ≠ 0 only at an arc limit)
+    r = clip_penalty                        −Σ_substeps 0.05 |clip(u) − u| dt/0.02
+      + speed                               speed = ½ (v_x,3 + v_x,4)
+      − overload_penalty Σ_{i∈p} min(|τ_i|, max_tau)     τ_i ≠ 0 only at an arc limit
       + (max(back, front) − 1)(1 − S(speed))
-      + face_fall_penalty · (S(speed) − 1) · [falling on the face] · (−v_y,6 + v_x,6 − v_x,9)
-      + touch_penalty · Σ_{(i, k) ∈ {(1, 9), (2, 5), (5, 2)}} (S(k y_i) − 1)
-      − crush_penalty · [the state is bad]
+      + face_fall_penalty (S(speed) − 1) [face fall] (−v_y,6 + v_x,6 − v_x,9)
+      + touch_penalty Σ_{(i, k) ∈ {(1, 9), (2, 5), (5, 2)}} (S(k y_i) − 1)
+      − crush_penalty [the state is bad]
 
 with ``back = max(min(trunk_weight v_y,3, feet_weight), feet_weight S(½[0 not
 standing] + 5 y_0))``, ``front`` the same with joints 4 and 9, and ``S`` the
