@@ -1,4 +1,12 @@
-"""MuJoCo half-cheetah: fixed-point step-sizes vs constant step-sizes (Figs. 11–13).
+"""Half-cheetah: fixed-point step-sizes vs constant step-sizes (Figs. 11–13).
+
+``--env mjx`` (default) runs MuJoCo's half-cheetah; ``--env paper`` the
+paper's own (dotRL's simulator, ``acerjax.envs.PaperHalfCheetah``, float64:
+the script turns on ``jax_enable_x64`` before anything compiles; the learner
+stays float32), whose rewards are those of Figs. 11–13, in episodes of
+``--episode-steps`` (dotRL's 500) and the paper's budget of 8.75·10⁵ steps
+with ``--size paper``; ``--time-scale`` and the solver and backend flags are
+MJX's only.
 
 All learners (settings × seeds) are one vmapped program over a batched
 half-cheetah, truncated at the episode length of ``--time-scale``
@@ -9,6 +17,7 @@ resumes when rerun with the same flags. ``--backend`` picks the physics:
 
     python experiments/cheetah.py          # small default (5–10 min, 2 CPU cores)
     python experiments/cheetah.py --size paper --out docs/results  # Section 6.2
+    python experiments/cheetah.py --env paper --size paper --out docs/results
 
 ``--size paper`` is the paper's sweep: 10 seeds × {fixed point, 10⁻³, 10⁻⁴,
 10⁻⁵, 10⁻⁶} at the paper's time scale, 3500 episodes of 250 steps each.
@@ -21,7 +30,7 @@ physics and can blow up.
 
 from __future__ import annotations
 
-from acerjax.acer import LinearRamp, half_cheetah_preset
+from acerjax.acer import LinearRamp, half_cheetah_preset, paper_half_cheetah_preset
 from acerjax.experiment.cli import SweepScript, pick, positive_int
 
 # env_steps None: the time scale's full budget (TIME_SCALES[...].env_steps).
@@ -49,9 +58,24 @@ SIZES = {
 BACKENDS = ("auto", "jax", "c")
 
 
+ENVS = ("mjx", "paper")
+
+
 def add_flags(p):
     from acerjax.envs.cheetah import TIME_SCALES
 
+    p.add_argument(
+        "--env",
+        choices=ENVS,
+        default="mjx",
+        help="mjx (MuJoCo's half-cheetah) or paper (the paper's own, dotRL's "
+        "simulator, float64)",
+    )
+    p.add_argument(
+        "--episode-steps",
+        type=positive_int,
+        help="episode length of --env paper (default dotRL's 500)",
+    )
     p.add_argument(
         "--env-steps",
         type=positive_int,
@@ -80,6 +104,16 @@ def add_flags(p):
 
 def make_env(args, time_scale):
     """The half-cheetah the flags describe (imports MuJoCo: only when run)."""
+    if args.env == "paper":
+        import jax
+
+        # The simulator is float64; set before anything compiles (the
+        # learner keeps float32 under x64).
+        jax.config.update("jax_enable_x64", True)
+        from acerjax.envs.paper_cheetah import PaperHalfCheetah
+        from acerjax.envs.paper_cheetah.env import EPISODE_STEPS
+
+        return PaperHalfCheetah(max_steps=args.episode_steps or EPISODE_STEPS)
     from acerjax.envs.cheetah import HalfCheetah
 
     return HalfCheetah.from_time_scale(
@@ -92,15 +126,23 @@ def make_env(args, time_scale):
 
 def build_config(args, size):
     """The learner config of the flags and size: the preset at the time scale."""
-    time_scale = pick(args, size, "time_scale")
-    config = half_cheetah_preset(
-        make_env(args, time_scale),
-        time_scale=time_scale,
+    learner = dict(
         comp_steps=pick(args, size, "comp_steps"),
         buffer_size=pick(args, size, "buffer_size"),
         intensity=LinearRamp(min_capacity=100),
         replay_impl=args.replay_impl,
     )
+    if args.env == "paper":
+        if args.time_scale is not None:
+            raise ValueError("argument --time-scale: applies to --env mjx only")
+        config = paper_half_cheetah_preset(make_env(args, None), **learner)
+    else:
+        if args.episode_steps is not None:
+            raise ValueError("argument --episode-steps: applies to --env paper only")
+        time_scale = pick(args, size, "time_scale")
+        config = half_cheetah_preset(
+            make_env(args, time_scale), time_scale=time_scale, **learner
+        )
     env_steps = pick(args, size, "env_steps") or config.num_env_steps
     # A budget beyond the time scale's needs room for its extra episodes.
     episode_length = int(config.env.default_params.max_steps)
@@ -114,7 +156,7 @@ def build_spec(args, size):
 
     config = build_config(args, size)
     return SweepSpec(
-        name="cheetah",
+        name="paper_cheetah" if args.env == "paper" else "cheetah",
         config=config,
         constants=tuple(pick(args, size, "constants")),
         include_fixed_point=not args.no_fixed_point,
