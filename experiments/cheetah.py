@@ -59,11 +59,12 @@ BACKENDS = ("auto", "jax", "c")
 
 
 ENVS = ("mjx", "paper")
+# The keys of acerjax.envs.cheetah.TIME_SCALES, written out so that parsing
+# the flags (and --env paper) needs no MuJoCo; a test checks they agree.
+TIME_SCALE_NAMES = ("brax", "paper")
 
 
 def add_flags(p):
-    from acerjax.envs.cheetah import TIME_SCALES
-
     p.add_argument(
         "--env",
         choices=ENVS,
@@ -87,7 +88,7 @@ def add_flags(p):
     p.add_argument("--ls-iterations", type=positive_int, default=8)
     p.add_argument(
         "--time-scale",
-        choices=sorted(TIME_SCALES),
+        choices=TIME_SCALE_NAMES,
         default=None,
         help="control interval, episode length and episode budget: brax (0.05 s, "
         "1000 steps, 350 episodes) or paper (0.02 s, 250 steps, 3500 episodes); "

@@ -315,3 +315,19 @@ def test_preset_is_section_6_2_on_this_env():
     assert (h.actor_fixed_point.alpha0, h.critic_fixed_point.alpha0) == (0.2, 0.3)
     # σ = 5 and the penalty 1e-3 Σ max{0, |μ| − 30}² on the ±30 scale, / 30.
     assert (h.sigma, h.penalty_coef, h.penalty_bound) == (5 / 30, 0.9, 1.0)
+
+
+def test_cheetah_script_names_the_mjx_time_scales():
+    import importlib.util
+
+    from acerjax.envs.cheetah import TIME_SCALES
+
+    spec = importlib.util.spec_from_file_location(
+        "cheetah_script", REPO / "experiments" / "cheetah.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert set(module.TIME_SCALE_NAMES) == set(TIME_SCALES)
+    args = module.SCRIPT.parser().parse_args(["--env", "paper", "--time-scale", "brax"])
+    with pytest.raises(ValueError, match="--time-scale: applies to --env mjx only"):
+        module.build_config(args, module.SIZES["small"])
