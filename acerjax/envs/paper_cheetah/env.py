@@ -133,12 +133,12 @@ class PaperHalfCheetah(Environment[PaperCheetahState, PaperCheetahParams]):
 
     Example:
       >>> import jax
-      >>> jax.config.update("jax_enable_x64", True)
-      >>> env = PaperHalfCheetah()
-      >>> params = env.default_params
-      >>> obs, state = jax.jit(env.reset)(jax.random.key(0), params)
-      >>> obs, state, reward, terminated, truncated, info = jax.jit(env.step)(
-      ...     jax.random.key(1), state, jnp.zeros(6), params)
+      >>> with jax.enable_x64(True):  # or jax.config.update("jax_enable_x64", True)
+      ...     env = PaperHalfCheetah()
+      ...     params = env.default_params
+      ...     obs, state = jax.jit(env.reset)(jax.random.key(0), params)
+      ...     obs, state, reward, terminated, truncated, info = jax.jit(env.step)(
+      ...         jax.random.key(1), state, jnp.zeros(6), params)
       >>> obs.shape, obs.dtype, bool(terminated), int(state.time)
       ((31,), dtype('float64'), False, 1)
 
