@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from acerjax.envs.paper_cheetah import model
+from acerjax.envs.paper_cheetah import events, model
 
 
 @flax.struct.dataclass
@@ -260,7 +260,10 @@ def state_from_internal(row: np.ndarray, names: Sequence[str]) -> WalkerState:
 
 
 def control_step(
-    state: WalkerState, action: jax.Array, control: ControlParams
+    state: WalkerState,
+    action: jax.Array,
+    control: ControlParams,
+    caps: events.Caps = events.Caps(),
 ) -> tuple[WalkerState, StepInfo]:
     """One 0.02 s control step (HalfCheetah.cs PerformAction, the physics part).
 
@@ -269,8 +272,39 @@ def control_step(
       action: ``[6]`` added to the PD term of joints p = 1, 2, 3, 6, 7, 8; NOT
         clipped (the clipping happens on ``u`` and is penalised, as in C#).
       control: the control law's parameters.
+      caps: the loops' bounds (static; hashable).
 
     Returns:
       The state after the 10 sub-steps, and :class:`StepInfo`.
     """
-    raise NotImplementedError("control_step: the port is being written")
+    c = events.run_control_step(
+        state.pos,
+        state.vel,
+        state.acc,
+        state.is_standing,
+        state.arc_activity,
+        state.tau_w,
+        state.ax_set,
+        state.real_time,
+        action,
+        control,
+        caps,
+    )
+    new = WalkerState(
+        pos=c.pos,
+        vel=c.vel,
+        acc=c.acc,
+        is_standing=c.standing,
+        arc_activity=c.activity,
+        tau_w=c.tau_w,
+        ax_set=c.ax_set,
+        real_time=c.real_time,
+    )
+    info = StepInfo(
+        clip_penalty=c.clip_penalty,
+        substeps=c.substeps,
+        halvings=c.halvings,
+        events=c.events,
+        capped=c.capped,
+    )
+    return new, info

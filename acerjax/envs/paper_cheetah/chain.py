@@ -1,0 +1,483 @@
+"""The O(n) constraint solve of dotRL's joint chain (``AJoints.cs``).
+
+``solve`` is ``A2D.Calculate2ndDerivatives`` (Manipulators.cs:231-269): the
+external forces (gravity, joint torques), then one pass from the last joint to
+the first (``CalculateBackwards``: each joint expresses its acceleration, the
+force on the next link and the next joint's constraint torque as affine
+functions of the force ``Fd`` from the previous link), then one pass forwards
+(``CalculateForward``) that evaluates them. Joints can be
+
+- led: prescribed acceleration ``aW`` (standing on the ground: ``aW = 0``;
+  plunging into it during a ground impact: ``aW = -v``),
+- stiff: the relative arc is held at ``ArcW`` by a Baumgarte term (always
+  stiff joints 4 and 5, or a joint at its arc limit),
+- of constant arc acceleration ``AlphaW`` (a joint during an arc impact).
+
+Links hold their nominal length by the Baumgarte terms of
+``GetCentripetalAcc``. With ``impact`` the solve gives velocity jumps instead
+of accelerations (no gravity, torques or Baumgarte terms).
+
+Every expression keeps the C# operand order (``a * b * c`` as written), so
+results agree with the original to rounding; XLA's fused multiply-adds and
+its ``asin``/``acos`` still make them differ in the last bits. The 10-joint
+recursion is a Python loop (unrolled under ``jit``); per-joint variants are
+all computed and selected with ``where`` so the solve vectorises under ``vmap``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from acerjax.envs.paper_cheetah import model
+
+N = model.N_JOINTS
+_CT = model.COMPENSATION_TIME
+_NE = model.NUMERIC_ERROR
+_TWO_PI = 2.0 * model.PI
+
+
+# ------------------------------------------------------------------- geometry
+
+
+def angle_to(a: jax.Array, b: jax.Array) -> jax.Array:
+    """AVector2D.AngleTo: signed angle from ``a`` to ``b``, ``[..., 2]`` → ``[...]``.
+
+    Picks asin or acos by the quadrant as the C# does (AVector2D.cs:113-149),
+    which decides the rounding of the result.
+    """
+    l_prod = jnp.sqrt(
+        (a[..., 0] * a[..., 0] + a[..., 1] * a[..., 1])
+        * (b[..., 0] * b[..., 0] + b[..., 1] * b[..., 1])
+    )
+    sin = (a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]) / l_prod
+    cos = (a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]) / l_prod
+    acos = jnp.arccos(jnp.clip(cos, -1.0, 1.0))
+    asin = jnp.arcsin(jnp.clip(sin, -1.0, 1.0))
+    return jnp.where(
+        sin >= 0.7,
+        acos,
+        jnp.where(
+            cos >= 0.7,
+            asin,
+            jnp.where(
+                sin <= -0.7,
+                -acos,
+                jnp.where(sin < 0, -model.PI - asin, model.PI - asin),
+            ),
+        ),
+    )
+
+
+def standardized_arc(arc: jax.Array) -> jax.Array:
+    """StandarizedArc / NormalizedArc: wraps into [-π, π] by whole turns.
+
+    The C# ``while`` loops; two turns each way cover every arc the walker
+    produces (differences of two angles minus a nominal arc, |arc| < 3π).
+    """
+    for _ in range(2):
+        arc = jnp.where(arc > model.PI, arc - _TWO_PI, arc)
+    for _ in range(2):
+        arc = jnp.where(arc < -model.PI, arc + _TWO_PI, arc)
+    return arc
+
+
+def links(pos: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``[10, 2]`` positions → link directions r and normals L, each ``[9, 2]``.
+
+    ``PostCalculate``: ``r = rl / |rl|``, ``L = TurnedLeft(rl) / |rl|^2``.
+    """
+    rl = pos[1:] - pos[:-1]
+    lsq = rl[:, 0] * rl[:, 0] + rl[:, 1] * rl[:, 1]
+    length = jnp.sqrt(lsq)
+    r = rl / length[:, None]
+    big_l = jnp.stack([-rl[:, 1] / lsq, rl[:, 0] / lsq], axis=-1)
+    return r, big_l
+
+
+def _dot(a: jax.Array, b: jax.Array) -> jax.Array:
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
+
+
+def joint_arcs(pos: jax.Array) -> jax.Array:
+    """``[10]`` relative arcs ``r_{j-1}.AngleTo(r_j)`` (AJoint.GetArc); 0 at the paws."""
+    r, _ = links(pos)
+    inner = angle_to(r[:-1], r[1:])
+    return jnp.concatenate(
+        [jnp.zeros(1, inner.dtype), inner, jnp.zeros(1, inner.dtype)]
+    )
+
+
+def _arc_rates(pos: jax.Array, x: jax.Array) -> jax.Array:
+    # AJoint.GetArcVelocity / GetArcAcceleration: (x_{j+1}-x_j)·L_j - (x_j-x_{j-1})·L_{j-1}.
+    _, big_l = links(pos)
+    dx = x[1:] - x[:-1]
+    per_link = _dot(dx, big_l)
+    inner = per_link[1:] - per_link[:-1]
+    return jnp.concatenate(
+        [jnp.zeros(1, inner.dtype), inner, jnp.zeros(1, inner.dtype)]
+    )
+
+
+def joint_arc_velocities(pos: jax.Array, vel: jax.Array) -> jax.Array:
+    """``[10]`` relative arc velocities (AJoint.GetArcVelocity); 0 at the paws."""
+    return _arc_rates(pos, vel)
+
+
+def joint_arc_accelerations(pos: jax.Array, acc: jax.Array) -> jax.Array:
+    """``[10]`` relative arc accelerations (AJoint.GetArcAcceleration); 0 at the paws."""
+    return _arc_rates(pos, acc)
+
+
+# ------------------------------------------------------------------- forces
+
+
+def external_forces(pos: jax.Array, taus: jax.Array) -> jax.Array:
+    """``[10, 2]`` Fe: gravity plus joint torques ``taus [10]`` (UpdateFeTorch).
+
+    A torque τ at joint i acts on its two links as forces ±τ/l perpendicular to
+    them (l the nominal length). Summed in the C# order: gravity, then joints
+    0..9, so joint j gets the terms of j-1, j (two) and j+1 in that order.
+    """
+    r, _ = links(pos)
+    ll = jnp.asarray(model.LINK_LENGTHS, pos.dtype)
+    left = jnp.stack([-r[:, 1], r[:, 0]], axis=-1)  # r.TurnedLeft()
+    right = jnp.stack([r[:, 1], -r[:, 0]], axis=-1)  # r.TurnedRight()
+    zero = jnp.zeros((1, 2), pos.dtype)
+    # link k = (j-1) for the PrevLink terms, k = j for the NextLink terms.
+    from_prev = jnp.concatenate([zero, left * (taus[:-1] / ll)[:, None]])
+    own_prev = jnp.concatenate([zero, right * (taus[1:] / ll)[:, None]])
+    own_next = jnp.concatenate([right * (taus[:-1] / ll)[:, None], zero])
+    from_next = jnp.concatenate([left * (taus[1:] / ll)[:, None], zero])
+    masses = jnp.asarray(model.MASSES, pos.dtype)
+    fe = jnp.stack([jnp.zeros(N, pos.dtype), -(masses * model.GRAVITY)], axis=-1)
+    return (((fe + from_prev) + own_prev) + own_next) + from_next
+
+
+# ------------------------------------------------------------------- the solve
+
+
+class Constraints(NamedTuple):
+    """Which joints are constrained, and how (all ``[10]`` unless noted).
+
+    Attributes:
+      led: bool, the joint's acceleration is prescribed.
+      lead_acc: ``[10, 2]`` the prescribed acceleration (used where ``led``).
+      stiff: bool, the relative arc is held at ``arc_w``.
+      arc_w: the target arc [rad] (used where ``stiff``).
+      const_acc: bool, the relative arc acceleration is ``alpha_w``.
+      alpha_w: [rad/s^2] (used where ``const_acc``).
+    """
+
+    led: jax.Array
+    lead_acc: jax.Array
+    stiff: jax.Array
+    arc_w: jax.Array
+    const_acc: jax.Array
+    alpha_w: jax.Array
+
+
+class Solution(NamedTuple):
+    """One solve's results.
+
+    Attributes:
+      acc: ``[10, 2]`` joint accelerations (velocity jumps under ``impact``).
+      tau_w: ``[10]`` constraint torque of each joint (TauW).
+      fe: ``[10, 2]`` external forces.
+      fd: ``[10, 2]`` force from the previous link (Fd; 0 at joint 0).
+    """
+
+    acc: jax.Array
+    tau_w: jax.Array
+    fe: jax.Array
+    fd: jax.Array
+
+
+def _vadd(a, b):
+    return (a[0] + b[0], a[1] + b[1])
+
+
+def _vsub(a, b):
+    return (a[0] - b[0], a[1] - b[1])
+
+
+def _vneg(a):
+    return (-a[0], -a[1])
+
+
+def _vmul(a, s):
+    return (a[0] * s, a[1] * s)
+
+
+def _vdiv(a, s):
+    return (a[0] / s, a[1] / s)
+
+
+def _vdot(a, b):
+    return a[0] * b[0] + a[1] * b[1]
+
+
+def _mv(m, v):  # AMatrix2x2 * AVector2D
+    return (m[0] * v[0] + m[1] * v[1], m[2] * v[0] + m[3] * v[1])
+
+
+def _vm(v, m):  # AVector2D * AMatrix2x2 (row vector)
+    return (v[0] * m[0] + v[1] * m[2], v[0] * m[1] + v[1] * m[3])
+
+
+def _outer(a, b):  # a | b
+    return (a[0] * b[0], a[0] * b[1], a[1] * b[0], a[1] * b[1])
+
+
+def _msub(a, b):
+    return tuple(x - y for x, y in zip(a, b, strict=True))
+
+
+def _mdiv(a, s):
+    return tuple(x / s for x in a)
+
+
+def _sel(c, a, b):
+    return tuple(jnp.where(c, x, y) for x, y in zip(a, b, strict=True))
+
+
+class _Backward(NamedTuple):
+    # Coefficients of one joint after CalculateBackwards (AJoints.cs fields).
+    A: tuple  # noqa: N815
+    b: tuple
+    C: tuple  # noqa: N815
+    d: tuple
+    Bw: tuple  # noqa: N815
+    Dw: tuple  # noqa: N815
+    P: tuple  # noqa: N815
+    G: tuple  # noqa: N815
+    Qw: jax.Array  # noqa: N815
+    Q: jax.Array  # noqa: N815
+    Hw: jax.Array  # noqa: N815
+    H: jax.Array  # noqa: N815
+
+
+def _select(c, x: _Backward, y: _Backward) -> _Backward:
+    out = []
+    for fx, fy in zip(x, y, strict=True):
+        out.append(_sel(c, fx, fy) if isinstance(fx, tuple) else jnp.where(c, fx, fy))
+    return _Backward(*out)
+
+
+def _k_solve(k0, k1, k3, k4, k5, k6, k8, k9):
+    k11 = k5 * k1 - k0 * k6
+    k14 = (k6 * k3 - k1 * k8) / k11
+    k15 = (k0 * k8 - k5 * k3) / k11
+    k16 = (k4 * k6 - k1 * k9) / k11
+    k17 = (k0 * k9 - k5 * k4) / k11
+    return k11, k14, k15, k16, k17
+
+
+def solve(
+    pos: jax.Array,
+    vel: jax.Array,
+    cons: Constraints,
+    taus: jax.Array,
+    impact: jax.Array,
+) -> Solution:
+    """Calculate2ndDerivatives: accelerations and constraint torques of the chain.
+
+    Args:
+      pos, vel: ``[10, 2]`` joint positions and velocities.
+      cons: the joints' constraints.
+      taus: ``[10]`` joint torques [N m] (ignored under ``impact``).
+      impact: ``()`` bool. False: ``Calculate2ndDerivatives(true, taus, false)``
+        (gravity, torques, Baumgarte terms). True: the impact solve
+        ``(false, null, true)``: no forces, stiff joints keep their arc rate.
+
+    Returns:
+      :class:`Solution`.
+    """
+    dtype = pos.dtype
+    zero = jnp.zeros((), dtype)
+    one = jnp.ones((), dtype)
+    zv = (zero, zero)
+    zm = (zero, zero, zero, zero)
+    eye = (one, zero, zero, one)
+
+    r_arr, l_arr = links(pos)
+    fe_arr = jnp.where(impact, jnp.zeros_like(pos), external_forces(pos, taus))
+
+    # GetCentripetalAcc of joint j (its NextLink): 0 under impact.
+    ll = jnp.asarray(model.LINK_LENGTHS, dtype)
+    dv = vel[1:] - vel[:-1]
+    dx = pos[1:] - pos[:-1]
+    cent = _dot(dv, dv) / ll
+    compens = (_dot(dx, r_arr) - ll) / (_CT * _CT) + (_dot(r_arr, dv) * 2) / _CT
+    e_arr = jnp.where(impact, jnp.zeros_like(ll), cent + compens)
+
+    # GetProperArcAcceleration of joint j (used by j-1 when j is active).
+    e_arc = standardized_arc(joint_arcs(pos) - jnp.where(cons.stiff, cons.arc_w, 0.0))
+    e_darc = joint_arc_velocities(pos, vel)
+    stiff_acc = -e_arc / (_CT * _CT) - e_darc * 2 / _CT
+    stiff_acc = jnp.where(impact, jnp.zeros_like(stiff_acc), stiff_acc)
+    proper = jnp.where(cons.stiff, stiff_acc, cons.alpha_w)
+    active = cons.stiff | cons.const_acc
+
+    masses = [float(m) for m in model.MASSES]
+
+    def vec(arr, j):
+        return (arr[j, 0], arr[j, 1])
+
+    # ---- backwards: joint 9 (IsEnding: AJoint variants 1.1 / 1.3)
+    m = masses[N - 1]
+    aw = vec(cons.lead_acc, N - 1)
+    fe = vec(fe_arr, N - 1)
+    v11 = _Backward(zm, aw, zm, zv, zv, zv, zv, zv, zero, zero, zero, zero)
+    v13 = _Backward(_mdiv(eye, m), _vdiv(fe, m), zm, zv, zv, zv, zv, zv, *[zero] * 4)
+    coefs = [None] * N
+    coefs[N - 1] = _select(cons.led[N - 1], v11, v13)
+
+    for j in range(N - 2, -1, -1):
+        nxt = coefs[j + 1]
+        m = masses[j]
+        aw = vec(cons.lead_acc, j)
+        fe = vec(fe_arr, j)
+        r = vec(r_arr, j)
+        big_l = vec(l_arr, j)
+        e = e_arr[j]
+        a_1, b_1 = nxt.A, nxt.b
+        alpha_1 = proper[j + 1]
+        led = cons.led[j]
+        led_1 = cons.led[j + 1]
+        act = active[j]
+        act_1 = active[j + 1] if j + 1 < N - 1 else jnp.asarray(False)
+        ending_1 = j + 1 == N - 1
+
+        a1r = _mv(a_1, r)
+        a1l = _mv(a_1, big_l)
+        la1 = _vm(big_l, a_1)
+
+        # -- AJoint 1.1: led, next led
+        v11 = _Backward(zm, aw, zm, zv, zv, zv, zv, zv, zero, zero, zero, zero)
+        # -- AJoint 1.2: led, next free
+        scale = _vdot(r, a1r)
+        d12 = _vmul(r, ((_vdot(r, aw) - _vdot(r, b_1)) - e) / scale)
+        d12 = _sel(scale * scale > _NE * _NE, d12, zv)
+        v12 = _Backward(zm, aw, zm, d12, zv, zv, zv, zv, zero, zero, zero, zero)
+        # -- AJoint 1.4: free joint inside the chain
+        rrt = _outer(r, r)
+        scala = 1.0 + _vdot(_vm(_vmul(r, m), a_1), r)
+        a14 = _msub(_mdiv(eye, m), _mdiv(rrt, m * scala))
+        rb_e = _vdot(r, b_1) + e
+        b14 = _vadd(_mv(a14, fe), _vmul(r, rb_e / scala))
+        c14 = _mdiv(rrt, scala)
+        d14 = _vsub(_mv(c14, fe), _vmul(r, m * rb_e / scala))
+        v14 = _Backward(a14, b14, c14, d14, zv, zv, zv, zv, zero, zero, zero, zero)
+        passive = _select(led & led_1, v11, _select(led, v12, v14))
+
+        # -- AJointActive 3.2: led, next not active (or ending)
+        scala = _vdot(r, a1r)
+        ok = jnp.abs(scala) > _NE
+        dw32 = _sel(ok, _vsub(big_l, _vmul(r, _vdot(r, a1l) / scala)), zv)
+        d32 = _sel(ok, _vdiv(_vmul(r, _vdot(r, _vsub(aw, b_1)) - e), scala), zv)
+        qw32 = _vdot(la1, dw32) - _vdot(big_l, zv)
+        q32 = (_vdot(la1, d32) + _vdot(big_l, b_1)) - _vdot(big_l, aw)
+        v32 = _Backward(zm, aw, zm, d32, zv, dw32, zv, zv, qw32, q32, zero, zero)
+        # -- AJointActive 3.3: free, next not active (or ending)
+        scala = (_vdot(r, a1r) * m) + 1
+        c33 = _outer(r, _vdiv(r, scala))
+        dw33 = _vsub(big_l, _vmul(r, (_vdot(r, a1l) * m) / scala))
+        d33 = _vdiv(_vmul(r, _vdot(r, fe) - (_vdot(r, b_1) + e) * m), scala)
+        a33 = _mdiv(_msub(eye, c33), m)
+        bw33 = _vdiv(dw33, -m)
+        b33 = _vdiv(_vsub(fe, d33), m)
+        p33 = _vsub(_vm(la1, c33), _vm(big_l, a33))
+        qw33 = _vdot(la1, dw33) - _vdot(big_l, bw33)
+        q33 = (_vdot(la1, d33) + _vdot(big_l, b_1)) - _vdot(big_l, b33)
+        v33 = _Backward(a33, b33, c33, d33, bw33, dw33, p33, zv, qw33, q33, zero, zero)
+
+        if ending_1:
+            active_coefs = _select(led, v32, v33)
+        else:
+            p_1, qw_1, q_1, bw_1 = nxt.P, nxt.Qw, nxt.Q, nxt.Bw
+            lbw1 = _vdot(big_l, bw_1)
+            la1l = _vdot(big_l, a1l)
+            # -- AJointActive 3.1: led, next active
+            k0 = _vdot(_vneg(r), a1r)
+            k1 = _vdot(r, a1l) - _vdot(r, bw_1)
+            k3 = _vdot(_vneg(r), a1l)
+            k4 = (_vdot(r, aw) - _vdot(r, b_1)) - e
+            k5 = _vdot(p_1, r) - _vdot(big_l, a1r)
+            k6 = ((_vdot(_vneg(p_1), big_l) + qw_1) + la1l) - lbw1
+            k8 = _vdot(p_1, big_l) - la1l
+            k9 = ((q_1 - _vdot(big_l, b_1)) + _vdot(big_l, aw)) - alpha_1
+            k11 = k5 * k1 - k0 * k6
+            # 3.1.1: force and torque not both determined; drop an equation.
+            degenerate = jnp.abs(k11) < _NE * 2
+            eq1 = jnp.abs(k0) + jnp.abs(k1)
+            eq2 = jnp.abs(k5) + jnp.abs(k6)
+            drop1 = degenerate & ((eq1 < _NE) | (eq1 < eq2))
+            drop2 = degenerate & ((eq2 < _NE) | (eq2 <= eq1))
+            k0 = jnp.where(drop1, 1.0, k0)
+            k1, k3, k4 = (jnp.where(drop1, 0.0, k) for k in (k1, k3, k4))
+            k6 = jnp.where(drop2, 1.0, k6)
+            k5, k8, k9 = (jnp.where(drop2, 0.0, k) for k in (k5, k8, k9))
+            _, k14, k15, k16, k17 = _k_solve(k0, k1, k3, k4, k5, k6, k8, k9)
+            dw31 = _vsub(_vadd(_vmul(r, k14), big_l), _vmul(big_l, k15))
+            d31 = _vsub(_vmul(r, k16), _vmul(big_l, k17))
+            qw31 = _vdot(la1, dw31) + lbw1 * k15
+            q31 = ((_vdot(la1, d31) + lbw1 * k17) + _vdot(big_l, b_1)) - _vdot(
+                big_l, aw
+            )
+            v31 = _Backward(zm, aw, zm, d31, zv, dw31, zv, zv, qw31, q31, k15, k17)
+            # -- AJointActive 3.4: free, next active
+            lsq = _vdot(big_l, big_l)
+            k0 = 1.0 / -m - _vdot(r, a1r)
+            k1 = _vdot(r, a1l) - _vdot(r, bw_1)
+            k2 = _vdiv(r, m)
+            k3 = _vdot(_vneg(r), a1l)
+            k4 = ((_vdot(r, fe) / m) - _vdot(r, b_1)) - e
+            k5 = _vdot(p_1, r) - _vdot(big_l, a1r)
+            k6 = (((_vdot(_vneg(p_1), big_l) + qw_1) + la1l) - lbw1) + lsq / m
+            k7 = _vdiv(big_l, m)
+            k8 = (_vdot(p_1, big_l) - la1l) - lsq / m
+            k9 = ((q_1 - _vdot(big_l, b_1)) + _vdot(big_l, fe) / m) - alpha_1
+            k11, k14, k15, k16, k17 = _k_solve(k0, k1, k3, k4, k5, k6, k8, k9)
+            k12 = _vdiv(_vsub(_vmul(k2, k6), _vmul(k7, k1)), k11)
+            k13 = _vdiv(_vsub(_vmul(k7, k0), _vmul(k2, k5)), k11)
+            c34 = _msub(_outer(r, k12), _outer(big_l, k13))
+            dw34 = _vsub(_vadd(_vmul(r, k14), big_l), _vmul(big_l, k15))
+            d34 = _vsub(_vmul(r, k16), _vmul(big_l, k17))
+            a34 = _mdiv(_msub(eye, c34), m)
+            bw34 = _vdiv(dw34, -m)
+            b34 = _vdiv(_vsub(fe, d34), m)
+            p34 = _vsub(_vadd(_vm(la1, c34), _vmul(k13, lbw1)), _vm(big_l, a34))
+            qw34 = (_vdot(la1, dw34) + lbw1 * k15) - _vdot(big_l, bw34)
+            q34 = ((_vdot(la1, d34) + lbw1 * k17) + _vdot(big_l, b_1)) - _vdot(
+                big_l, b34
+            )
+            v34 = _Backward(
+                a34, b34, c34, d34, bw34, dw34, p34, k13, qw34, q34, k15, k17
+            )
+            active_coefs = _select(
+                led & act_1, v31, _select(led, v32, _select(act_1, v34, v33))
+            )
+        coefs[j] = _select(act | act_1, active_coefs, passive)
+
+    # ---- forwards
+    fd = zv
+    tau = zero
+    accs, taus_w, fds = [], [], []
+    for j in range(N):
+        c = coefs[j]
+        accs.append(_vadd(_vadd(_mv(c.A, fd), _vmul(c.Bw, tau)), c.b))
+        taus_w.append(tau)
+        fds.append(fd)
+        fd, tau = (
+            _vadd(_vadd(_mv(c.C, fd), _vmul(c.Dw, tau)), c.d),
+            (_vdot(c.G, fd) + c.Hw * tau) + c.H,
+        )
+    return Solution(
+        acc=jnp.stack([jnp.stack(a) for a in accs]),
+        tau_w=jnp.stack(taus_w),
+        fe=fe_arr,
+        fd=jnp.stack([jnp.stack(f) for f in fds]),
+    )
