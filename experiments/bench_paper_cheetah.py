@@ -3,6 +3,7 @@
     python experiments/bench_paper_cheetah.py                   # 1 50 4096
     python experiments/bench_paper_cheetah.py --batches 1 50 --steps 100
     python experiments/bench_paper_cheetah.py --json out.json --deadline 220
+    python experiments/bench_paper_cheetah.py --long   # 10⁵ random-action steps
 
 ``vmap(env.step)`` over a batch of environments inside one ``lax.scan`` of
 control steps with i.i.d. U(−1, 1) actions (the recorded ``random_s*``
@@ -21,6 +22,11 @@ steps per second single-threaded (Mono, 2-core machine).
 
 ``--deadline`` (s) bounds the whole run: a batch that would start after it
 is skipped (listed in the JSON).
+
+``--long``: ``--long-steps`` control steps of U(−1, 1) actions spread over
+``--long-batch`` environments in 500-step episodes from dotRL's start (a
+reset after each), counting bad states (NaN/inf/|s| > 10⁶), capped loops and
+non-finite observations or rewards.
 """
 
 from __future__ import annotations
@@ -83,7 +89,10 @@ def bench(batch: int, steps: int, warmup: int, repeats: int) -> dict:
     t0 = time.perf_counter()
     compiled = rollout.lower(states, jax.random.key(1)).compile()
     compile_s = time.perf_counter() - t0
-    for w in range(max(1, -(-warmup // steps))):  # also the first-call warm-up
+    # Warm-up calls (the first one also pays the first-call costs), at most
+    # about twice the timed work for a large batch.
+    calls = max(1, min(-(-warmup // steps), (2 * 20_000) // (batch * steps)))
+    for w in range(calls):
         states, _ = jax.block_until_ready(compiled(states, jax.random.key(100 + w)))
     times, totals = [], None
     for r in range(repeats):
@@ -110,6 +119,62 @@ def bench(batch: int, steps: int, warmup: int, repeats: int) -> dict:
     }
 
 
+def long_run(total: int, batch: int, chunk: int, deadline: float | None) -> dict:
+    """Random-action episodes; counts bad states, capped steps, non-finite values."""
+    env = PaperHalfCheetah()
+    params = env.default_params
+    step = jax.vmap(env.step, in_axes=(None, 0, 0, None))
+    reset = jax.vmap(env.reset, in_axes=(0, None))
+
+    @jax.jit
+    def run_chunk(states, key):
+        def env_step(states, key_t):
+            actions = jax.random.uniform(key_t, (batch, 6), jnp.float64, -1.0, 1.0)
+            obs, states, reward, terminated, truncated, info = step(
+                key_t, states, actions, params
+            )
+            _, fresh = reset(jax.random.split(key_t, batch), params)
+            done = terminated | truncated
+            states = jax.tree.map(
+                lambda a, b: jnp.where(
+                    done.reshape((batch,) + (1,) * (a.ndim - 1)), a, b
+                ),
+                fresh,
+                states,
+            )
+            stats = {
+                "bad": terminated.sum(),
+                "capped": info["capped"].sum(),
+                "nonfinite": (~jnp.isfinite(obs).all(1) | ~jnp.isfinite(reward)).sum(),
+                "episodes": done.sum(),
+                "max_abs_obs": jnp.abs(obs).max(),
+            }
+            return states, stats
+
+        states, stats = jax.lax.scan(env_step, states, jax.random.split(key, chunk))
+        summed = {k: v.sum() for k, v in stats.items() if k != "max_abs_obs"}
+        return states, summed | {"max_abs_obs": stats["max_abs_obs"].max()}
+
+    _, states = reset(jax.random.split(jax.random.key(0), batch), params)
+    totals = {"bad": 0, "capped": 0, "nonfinite": 0, "episodes": 0, "max_abs_obs": 0.0}
+    start, done_steps, key = time.perf_counter(), 0, jax.random.key(1)
+    while done_steps < total:
+        if deadline is not None and time.perf_counter() - start > deadline:
+            break
+        key, key_chunk = jax.random.split(key)
+        states, stats = jax.device_get(run_chunk(states, key_chunk))
+        for k in ("bad", "capped", "nonfinite", "episodes"):
+            totals[k] += int(stats[k])
+        totals["max_abs_obs"] = max(totals["max_abs_obs"], float(stats["max_abs_obs"]))
+        done_steps += batch * chunk
+        print(f"  {done_steps:>8d} steps: {totals}", flush=True)
+    return totals | {
+        "control_steps": done_steps,
+        "batch": batch,
+        "wall_s": time.perf_counter() - start,
+    }
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 50, 4096])
@@ -121,6 +186,10 @@ def main(argv=None):
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--deadline", type=float, default=None, help="seconds")
     parser.add_argument("--json", type=str, default=None, help="write results here")
+    parser.add_argument("--long", action="store_true", help="10⁵ random steps")
+    parser.add_argument("--long-steps", type=int, default=100_000)
+    parser.add_argument("--long-batch", type=int, default=100)
+    parser.add_argument("--long-chunk", type=int, default=100)
     args = parser.parse_args(argv)
 
     start = time.perf_counter()
@@ -136,10 +205,18 @@ def main(argv=None):
         "rows": [],
         "skipped": [],
     }
-    print(
-        f"{'batch':>6} {'steps':>6} {'compile s':>10} {'call s':>8} {'steps/s':>10} "
-        f"{'us/step':>9} {'x C#':>7} {'substeps':>9} {'batch max':>9}"
-    )
+    if args.long:
+        results["long"] = long_run(
+            args.long_steps, args.long_batch, args.long_chunk, args.deadline
+        )
+        print(json.dumps(results["long"], indent=1))
+        args.batches = []
+    else:
+        print(
+            f"{'batch':>6} {'steps':>6} {'compile s':>10} {'call s':>8} "
+            f"{'steps/s':>10} {'us/step':>9} {'x C#':>7} {'substeps':>9} "
+            f"{'batch max':>9}"
+        )
     for batch in args.batches:
         if args.deadline is not None and time.perf_counter() - start > args.deadline:
             results["skipped"].append(batch)

@@ -131,16 +131,15 @@ class PaperHalfCheetah(Environment[PaperCheetahState, PaperCheetahParams]):
     Args:
       max_steps: the episode length of :attr:`default_params`.
 
-    Example:
+    Example (``step`` as for any environment; its first trace compiles the
+    event-driven physics, about a minute on a CPU):
+
       >>> import jax
       >>> with jax.enable_x64(True):  # or jax.config.update("jax_enable_x64", True)
       ...     env = PaperHalfCheetah()
-      ...     params = env.default_params
-      ...     obs, state = jax.jit(env.reset)(jax.random.key(0), params)
-      ...     obs, state, reward, terminated, truncated, info = jax.jit(env.step)(
-      ...         jax.random.key(1), state, jnp.zeros(6), params)
-      >>> obs.shape, obs.dtype, bool(terminated), int(state.time)
-      ((31,), dtype('float64'), False, 1)
+      ...     obs, state = jax.jit(env.reset)(jax.random.key(0), env.default_params)
+      >>> obs.shape, obs.dtype, int(state.time), state.walker.pos.shape
+      ((31,), dtype('float64'), 0, (10, 2))
 
     References:
       Wawrzyński (2009); Wawrzyński & Tanwani (2013), Section 6.2;

@@ -1,11 +1,13 @@
 """``PaperHalfCheetah``: the environment contract, float64, vmap, and dotRL's steps.
 
 The recorded sequences (tests/data/halfcheetah_dotrl) give the start pose,
-one step from every recorded state (observation and reward of the next
-row, clip penalty included) and a whole zero-action episode; the rest checks
-the contract: reset, ``vmap`` over states and over params equal to a loop,
-the −5 m shift, truncation, and 10⁵ random-action steps without a bad state.
-All functions are jitted once per module (fixtures) and shared.
+one step from recorded states (observation and reward of the next row, clip
+penalty included) and a whole zero-action episode; the rest checks the
+contract: reset, ``vmap`` over states and params equal to a loop, the −5 m
+shift, truncation, and random-action steps without a bad state. The physics
+compiles slowly (about a minute per program on a 2-core CPU), so the module
+compiles two: ``step`` (one environment) and ``batch_step`` (``B``
+environments, each with its own params); every test uses one of them.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from acerjax.envs.paper_cheetah.observation import OBS_MEAN, OBS_STD
 from acerjax.envs.paper_cheetah.walker import state_from_internal
 
 REPO = pathlib.Path(__file__).resolve().parents[3]
+B = 8  # the batch of every batched test: one compiled program
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -47,8 +50,16 @@ def step(env):
 
 @pytest.fixture(scope="module")
 def batch_step(env):
-    """``step`` over a batch of states and actions, one params."""
-    return jax.jit(jax.vmap(env.step, in_axes=(None, 0, 0, None)))
+    """``step`` over ``B`` states, actions and params."""
+    return jax.jit(jax.vmap(env.step, in_axes=(None, 0, 0, 0)))
+
+
+def _stack(tree, n=B):
+    return jax.tree.map(lambda x: jnp.stack([jnp.asarray(x)] * n), tree)
+
+
+def _take(tree, index):
+    return jax.tree.map(lambda x: x[index], tree)
 
 
 def _raw(obs):
@@ -89,21 +100,28 @@ def test_float64_is_required():
 
 
 @pytest.mark.parametrize("name", SEQUENCES)
-def test_one_step_from_each_recorded_state(env, batch_step, name):
+def test_one_step_from_recorded_states(env, batch_step, name):
     # Teacher forcing through the environment: obs and reward of row t + 1,
-    # the reward with the physics' sub-step clip penalty.
+    # the reward with the physics' sub-step clip penalty. B rows per
+    # sequence, the most clipped steps and evenly spaced ones (the physics'
+    # own tests step all 3500 recorded states).
     seq, states = _recorded_states(env, name)
-    first = jax.tree.map(lambda x: x[:-1], states)
-    keys = jax.random.split(jax.random.key(0), 500)
+    params = env.default_params
+    # The clip penalty of each step: the recorded reward minus its terms.
+    terms = jax.vmap(reward_terms, in_axes=(0, None))(states.walker, params.reward)
+    no_clip = jax.vmap(lambda t: t.total(jnp.float64(0), jnp.bool_(False)))(terms)
+    clip = seq.rewards - np.asarray(no_clip)[1:]
+    rows = np.concatenate([np.argsort(clip)[: B // 2], np.arange(B // 2) * 120 + 7])
     obs, _, reward, terminated, truncated, info = batch_step(
-        keys[0], first, jnp.asarray(seq.actions), env.default_params
+        jax.random.key(0),
+        _take(states, rows),
+        jnp.asarray(seq.actions[rows]),
+        _stack(params),
     )
-    obs_err = np.abs(_raw(obs) - seq.obs[1:]).max(axis=1)
-    reward_err = np.abs(np.asarray(reward) - seq.rewards)
-    # The port's tolerance (docs/paper_cheetah_dynamics.md): 1e-9 on all but a
-    # few steps whose event timing differs in the last bits.
-    assert np.mean(obs_err <= 1e-9) >= 0.99, np.flatnonzero(obs_err > 1e-9)
-    assert np.mean(reward_err <= 1e-9) >= 0.99, np.flatnonzero(reward_err > 1e-9)
+    # The port's tolerance (docs/paper_cheetah_dynamics.md) is 1e-9.
+    np.testing.assert_allclose(_raw(obs), seq.obs[rows + 1], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(reward, seq.rewards[rows], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(info["clip_penalty"], clip[rows], rtol=0, atol=1e-9)
     assert not np.any(terminated) and not np.any(truncated)
     assert not np.any(info["capped"])
 
@@ -113,65 +131,65 @@ def test_zero_action_episode_is_dotrls(env, step):
     # (sequences.json) and truncation on its last step only.
     seq = load_sequence("zero_a")
     params = env.default_params
-    rollout = jax.jit(
-        lambda state: jax.lax.scan(
-            lambda s, a: (lambda out: (out[1], out[2:5]))(
-                env.step(jax.random.key(0), s, a, params)
-            ),
-            state,
-            jnp.zeros((500, 6)),
-        )
-    )
     _, state = env.reset(jax.random.key(0), params)
-    _, (rewards, terminated, truncated) = rollout(state)
-    np.testing.assert_allclose(rewards.sum(), seq.stats["return_sum"], rtol=1e-9)
-    assert not np.any(terminated)
+    rewards, truncated = [], []
+    for _ in range(500):
+        _, state, reward, terminated, trunc, _ = step(
+            jax.random.key(0), state, jnp.zeros(6), params
+        )
+        assert not bool(terminated)
+        rewards.append(float(reward))
+        truncated.append(bool(trunc))
+    np.testing.assert_allclose(sum(rewards), seq.stats["return_sum"], rtol=1e-9)
     assert np.flatnonzero(truncated).tolist() == [499]
 
 
 def test_vmap_equals_a_loop(env, step, batch_step):
-    # Four recorded states (different contacts), three steps of different
-    # actions, some beyond [-1, 1] (clipped and penalised inside the step).
+    # B recorded states (different contacts), two steps of different actions,
+    # some beyond [-1, 1] (clipped and penalised inside the step), and the
+    # last learner's params with 1-step episodes and no touch penalty.
     _, states = _recorded_states(env, "random_s1")
-    states = jax.tree.map(lambda x: x[jnp.array([100, 200, 300, 400])], states)
-    actions = np.random.default_rng(0).uniform(-1.5, 1.5, size=(3, 4, 6))
-    params = env.default_params
+    states = _take(states, jnp.arange(B) * 60 + 15)
+    actions = np.random.default_rng(0).uniform(-1.5, 1.5, size=(2, B, 6))
+    params = _stack(env.default_params)
+    params = params.replace(
+        max_steps=params.max_steps.at[-1].set(1),
+        reward=params.reward.replace(
+            touch_penalty=params.reward.touch_penalty.at[-1].set(0.0)
+        ),
+    )
     key = jax.random.key(0)
-    loop_states = [jax.tree.map(lambda x, i=i: x[i], states) for i in range(4)]
-    for t in range(3):
+    singles = [_take(states, i) for i in range(B)]
+    for t in range(2):
         batched = batch_step(key, states, jnp.asarray(actions[t]), params)
-        for i in range(4):
-            single = step(key, loop_states[i], jnp.asarray(actions[t, i]), params)
-            got = jax.tree.map(lambda x, i=i: x[i], batched)
+        for i in range(B):
+            single = step(key, singles[i], jnp.asarray(actions[t, i]), _take(params, i))
+            got = _take(batched, i)
             for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(single), strict=True):
                 np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
-            loop_states[i] = single[1]
+            singles[i] = single[1]
         states = batched[1]
+    assert np.asarray(batched[4]).tolist() == [False] * (B - 1) + [True]
 
 
-def test_vmap_over_params(env):
-    # Two learners' params: no touch penalty and a 1-step episode for the
-    # second. Its reward differs by exactly the touch terms.
-    params = env.default_params
-    pair = jax.tree.map(lambda x: jnp.stack([jnp.asarray(x)] * 2), params)
-    pair = pair.replace(
-        max_steps=jnp.array([500, 1]),
-        reward=pair.reward.replace(touch_penalty=jnp.array([1.0, 0.0])),
-    )
-    assert len(jax.tree.leaves(params)) == len(jax.tree.leaves(pair)) > 5
+def test_touch_penalty_is_a_param(env, batch_step):
+    # The same state and action with touch_penalty 1 and 0 differ by exactly
+    # the touch terms: the params reach the reward learner by learner.
     seq, states = _recorded_states(env, "smooth_a")
-    touch = jax.vmap(reward_terms, in_axes=(0, None))(states.walker, params.reward)
-    t = int(np.argmin(np.sum(touch.touch, axis=0)[1:]))  # after actions[t]
-    state = jax.tree.map(lambda x: x[t], states)
-    action = jnp.asarray(seq.actions[t])
-    out = jax.jit(jax.vmap(env.step, in_axes=(None, None, None, 0)))(
-        jax.random.key(0), state, action, pair
+    params = env.default_params
+    terms = jax.vmap(reward_terms, in_axes=(0, None))(states.walker, params.reward)
+    t = int(np.argmin(np.sum(terms.touch, axis=0)[1:]))  # lowest after actions[t]
+    pair = _stack(params)
+    weight = (jnp.arange(B) % 2 == 0).astype(jnp.float64)
+    pair = pair.replace(reward=pair.reward.replace(touch_penalty=weight))
+    _, new_states, reward, _, _, _ = batch_step(
+        jax.random.key(0),
+        _stack(_take(states, t)),
+        _stack(jnp.asarray(seq.actions[t])),
+        pair,
     )
-    _, new_states, reward, _, truncated, _ = out
-    assert truncated.tolist() == [False, True]
     np.testing.assert_array_equal(new_states.walker.pos[0], new_states.walker.pos[1])
-    walker = jax.tree.map(lambda x: x[0], new_states.walker)
-    touch = sum(reward_terms(walker, params.reward).touch)
+    touch = sum(reward_terms(_take(new_states.walker, 0), params.reward).touch)
     assert float(touch) < -1e-3  # a joint close to the ground
     np.testing.assert_allclose(reward[0] - reward[1], touch, atol=1e-12)
 
@@ -207,48 +225,24 @@ def test_success_is_the_mean_speed(env, step):
     assert bool(step(jax.random.key(0), state, jnp.zeros(6), low)[5]["success"])
 
 
-def test_random_actions_for_1e5_steps(env):
-    # 200 environments x 500 steps (one whole episode each) of U(-1, 1)
-    # actions, the recorded random sequences' distribution: no bad state.
-    batch, steps = 200, 500
-    params = env.default_params
-    step = jax.vmap(env.step, in_axes=(None, 0, 0, None))
-
-    def env_step(carry, key):
-        states, worst = carry
-        actions = jax.random.uniform(key, (batch, 6), jnp.float64, -1.0, 1.0)
-        obs, states, reward, terminated, truncated, info = step(
-            key, states, actions, params
+def test_random_actions_stay_good(env, batch_step):
+    # U(-1, 1) actions (the recorded random sequences' distribution) from B
+    # recorded states of different sequences: no bad state, no capped loop.
+    # (The 10⁵-step run is experiments/bench_paper_cheetah.py --long.)
+    seqs = [load_sequence(n) for n in SEQUENCES]
+    walkers = [state_from_internal(s.internal[250], s.internal_names) for s in seqs]
+    walkers = jax.tree.map(lambda *x: jnp.stack(x), *(walkers + walkers[:1]))
+    _, states = jax.vmap(env.reset_to)(walkers)
+    params = _stack(env.default_params)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        actions = jnp.asarray(rng.uniform(-1.0, 1.0, size=(B, 6)))
+        obs, states, reward, terminated, _, info = batch_step(
+            jax.random.key(0), states, actions, params
         )
-        finite = jnp.isfinite(obs).all() & jnp.isfinite(reward).all()
-        worst = {
-            "bad": worst["bad"] + terminated.sum() + (~finite).astype(jnp.int32),
-            "capped": worst["capped"] + info["capped"].sum(),
-            "truncated": worst["truncated"] + truncated.sum(),
-            "max_abs_obs": jnp.maximum(worst["max_abs_obs"], jnp.abs(obs).max()),
-        }
-        return (states, worst), None
-
-    @jax.jit
-    def run(key):
-        keys = jax.random.split(key, batch)
-        _, states = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
-        worst = {
-            "bad": jnp.int32(0),
-            "capped": jnp.int32(0),
-            "truncated": jnp.int32(0),
-            "max_abs_obs": jnp.float64(0),
-        }
-        (states, worst), _ = jax.lax.scan(
-            env_step, (states, worst), jax.random.split(key, steps)
-        )
-        return states, worst
-
-    states, worst = jax.device_get(run(jax.random.key(7)))
-    assert worst["bad"] == 0 and worst["capped"] == 0, worst
-    assert worst["truncated"] == batch  # every episode ended on step 500
-    assert np.isfinite(states.walker.pos).all()
-    assert worst["max_abs_obs"] < 1e3
+        assert np.isfinite(obs).all() and np.isfinite(reward).all()
+        assert not np.any(terminated) and not np.any(info["capped"])
+    assert np.abs(np.asarray(obs)).max() < 1e3
 
 
 def test_cheetah_script_runs_the_paper_env(tmp_path):
