@@ -10,8 +10,8 @@ control steps with i.i.d. U(−1, 1) actions (the recorded ``random_s*``
 sequences' distribution), float64, compiled once per batch size and timed
 over ``--repeats`` calls on the current JAX backend, from states that have
 already run ``--warmup`` steps (the start pose is a fall, not a gait). A
-batch runs ``min(--steps, --work / batch)`` steps (at least 5), so large
-batches stay short.
+batch runs ``min(--steps, --work / batch)`` steps (at least ``--min-steps``),
+so large batches stay short.
 
 Under ``vmap`` the event loops of a step (sub-steps, halvings, contact and
 limit events, the active-set iterations) run until the slowest environment of
@@ -89,9 +89,9 @@ def bench(batch: int, steps: int, warmup: int, repeats: int) -> dict:
     t0 = time.perf_counter()
     compiled = rollout.lower(states, jax.random.key(1)).compile()
     compile_s = time.perf_counter() - t0
-    # Warm-up calls (the first one also pays the first-call costs), at most
-    # about twice the timed work for a large batch.
-    calls = max(1, min(-(-warmup // steps), (2 * 20_000) // (batch * steps)))
+    # Warm-up calls, at most about twice the timed work for a large batch
+    # (--warmup 0: none, the timing starts from dotRL's start pose).
+    calls = min(-(-warmup // steps), max(1, (2 * 20_000) // (batch * steps)))
     for w in range(calls):
         states, _ = jax.block_until_ready(compiled(states, jax.random.key(100 + w)))
     times, totals = [], None
@@ -182,6 +182,7 @@ def main(argv=None):
     parser.add_argument(
         "--work", type=int, default=20_000, help="environment steps per call"
     )
+    parser.add_argument("--min-steps", type=int, default=5)
     parser.add_argument("--warmup", type=int, default=50, help="steps before timing")
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--deadline", type=float, default=None, help="seconds")
@@ -222,7 +223,7 @@ def main(argv=None):
             results["skipped"].append(batch)
             print(f"{batch:6d}  skipped: past the {args.deadline:.0f} s deadline")
             continue
-        steps = int(np.clip(args.work // batch, 5, args.steps))
+        steps = int(np.clip(args.work // batch, args.min_steps, args.steps))
         row = bench(batch, steps, args.warmup, args.repeats)
         results["rows"].append(row)
         print(
@@ -232,11 +233,17 @@ def main(argv=None):
             f"{row['substeps_mean']:9.2f} {row['substeps_batch_max']:9.2f}",
             flush=True,
         )
+        _write(args.json, results | {"wall_s": time.perf_counter() - start})
     results["wall_s"] = time.perf_counter() - start
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=1)
+    _write(args.json, results)
     return results
+
+
+def _write(path: str | None, results: dict) -> None:
+    """Writes the JSON after every row, so a killed run keeps its rows."""
+    if path:
+        with open(path, "w") as f:
+            json.dump(results, f, indent=1)
 
 
 if __name__ == "__main__":

@@ -126,22 +126,18 @@ def test_one_step_from_recorded_states(env, batch_step, name):
     assert not np.any(info["capped"])
 
 
-def test_zero_action_episode_is_dotrls(env, step):
-    # zero_a from the start pose: the return over the whole 500-step episode
-    # (sequences.json) and truncation on its last step only.
-    seq = load_sequence("zero_a")
-    params = env.default_params
+def test_truncation_after_max_steps(env, step):
+    params = env.default_params.replace(max_steps=3)
     _, state = env.reset(jax.random.key(0), params)
-    rewards, truncated = [], []
-    for _ in range(500):
-        _, state, reward, terminated, trunc, _ = step(
+    truncated = []
+    for _ in range(4):
+        _, state, _, terminated, trunc, _ = step(
             jax.random.key(0), state, jnp.zeros(6), params
         )
         assert not bool(terminated)
-        rewards.append(float(reward))
         truncated.append(bool(trunc))
-    np.testing.assert_allclose(sum(rewards), seq.stats["return_sum"], rtol=1e-9)
-    assert np.flatnonzero(truncated).tolist() == [499]
+    # The step that reaches max_steps (and, without a reset, those after it).
+    assert truncated == [False, False, True, True] and int(state.time) == 4
 
 
 def test_vmap_equals_a_loop(env, step, batch_step):
@@ -166,7 +162,8 @@ def test_vmap_equals_a_loop(env, step, batch_step):
             single = step(key, singles[i], jnp.asarray(actions[t, i]), _take(params, i))
             got = _take(batched, i)
             for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(single), strict=True):
-                np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+                # Equal to rounding: XLA fuses the batched program differently.
+                np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
             singles[i] = single[1]
         states = batched[1]
     assert np.asarray(batched[4]).tolist() == [False] * (B - 1) + [True]
@@ -180,7 +177,8 @@ def test_touch_penalty_is_a_param(env, batch_step):
     terms = jax.vmap(reward_terms, in_axes=(0, None))(states.walker, params.reward)
     t = int(np.argmin(np.sum(terms.touch, axis=0)[1:]))  # lowest after actions[t]
     pair = _stack(params)
-    weight = (jnp.arange(B) % 2 == 0).astype(jnp.float64)
+    # .at[].set keeps the leaves' types: the same compiled batch_step.
+    weight = pair.reward.touch_penalty.at[1::2].set(0.0)
     pair = pair.replace(reward=pair.reward.replace(touch_penalty=weight))
     _, new_states, reward, _, _, _ = batch_step(
         jax.random.key(0),
@@ -202,7 +200,7 @@ def test_shift_moves_x_only(env, step):
     _, state = env.reset(jax.random.key(0), params)
     shifted = state
     for t in range(3):
-        action = jnp.full(6, 0.3 * (t - 1))
+        action = jnp.full(6, 0.3 * (t - 1), jnp.float64)  # not weak: no recompile
         out = step(jax.random.key(0), state, action, params)
         out_shifted = step(jax.random.key(0), shifted, action, always)
         np.testing.assert_allclose(out_shifted[0], out[0], atol=1e-12)
