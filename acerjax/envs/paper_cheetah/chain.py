@@ -20,8 +20,11 @@ of accelerations (no gravity, torques or Baumgarte terms).
 Every expression keeps the C# operand order (``a * b * c`` as written), so
 results agree with the original to rounding; XLA's fused multiply-adds and
 its ``asin``/``acos`` still make them differ in the last bits. The 10-joint
-recursion is a Python loop (unrolled under ``jit``); per-joint variants are
-all computed and selected with ``where`` so the solve vectorises under ``vmap``.
+backward recursion is a ``lax.scan`` over joints 8..0: unrolled, XLA fuses
+the whole chain into per-output expressions that recompute every shared
+term (measured on CPU: 266 µs per solve and 52 s to compile, against 64 µs
+and 7 s for the scan). Per-joint variants are all computed and selected with
+``where``, so the solve vectorises under ``vmap``.
 """
 
 from __future__ import annotations
@@ -102,7 +105,7 @@ def _dot(a: jax.Array, b: jax.Array) -> jax.Array:
 
 
 def joint_arcs(pos: jax.Array) -> jax.Array:
-    """``[10]`` relative arcs ``r_{j-1}.AngleTo(r_j)`` (AJoint.GetArc); 0 at the paws."""
+    """``[10]`` relative arcs ``r_{j-1}.AngleTo(r_j)`` (AJoint.GetArc), 0 at 0 and 9."""
     r, _ = links(pos)
     inner = angle_to(r[:-1], r[1:])
     return jnp.concatenate(
@@ -111,7 +114,8 @@ def joint_arcs(pos: jax.Array) -> jax.Array:
 
 
 def _arc_rates(pos: jax.Array, x: jax.Array) -> jax.Array:
-    # AJoint.GetArcVelocity / GetArcAcceleration: (x_{j+1}-x_j)·L_j - (x_j-x_{j-1})·L_{j-1}.
+    # AJoint.GetArcVelocity / GetArcAcceleration:
+    # (x_{j+1} - x_j)·L_j - (x_j - x_{j-1})·L_{j-1}.
     _, big_l = links(pos)
     dx = x[1:] - x[:-1]
     per_link = _dot(dx, big_l)
@@ -127,7 +131,7 @@ def joint_arc_velocities(pos: jax.Array, vel: jax.Array) -> jax.Array:
 
 
 def joint_arc_accelerations(pos: jax.Array, acc: jax.Array) -> jax.Array:
-    """``[10]`` relative arc accelerations (AJoint.GetArcAcceleration); 0 at the paws."""
+    """``[10]`` relative arc accelerations (AJoint.GetArcAcceleration), 0 at 0 and 9."""
     return _arc_rates(pos, acc)
 
 
@@ -275,6 +279,126 @@ def _k_solve(k0, k1, k3, k4, k5, k6, k8, k9):
     return k11, k14, k15, k16, k17
 
 
+def _joint_backward(nxt: _Backward, x) -> _Backward:
+    """CalculateBackwards of one joint j < 9 given joint j+1's coefficients.
+
+    All variants are evaluated and the C# dispatch picks one (AJoints.cs:
+    AJointActive.PrvCalculateBackwards 3.1-3.4, falling back to
+    AJoint.PrvCalculateBackwards 1.1/1.2/1.4 when neither j nor j+1 is active).
+    Joint 9 is never active, so for j = 8 only 3.2/3.3 can be picked.
+    """
+    m, aw, fe, r, big_l, e, alpha_1, led, led_1, act, act_1 = x
+    dtype = m.dtype
+    zero = jnp.zeros((), dtype)
+    one = jnp.ones((), dtype)
+    zv = (zero, zero)
+    zm = (zero, zero, zero, zero)
+    eye = (one, zero, zero, one)
+    a_1, b_1 = nxt.A, nxt.b
+
+    a1r = _mv(a_1, r)
+    a1l = _mv(a_1, big_l)
+    la1 = _vm(big_l, a_1)
+
+    # -- AJoint 1.1: led, next led
+    v11 = _Backward(zm, aw, zm, zv, zv, zv, zv, zv, zero, zero, zero, zero)
+    # -- AJoint 1.2: led, next free
+    scale = _vdot(r, a1r)
+    d12 = _vmul(r, ((_vdot(r, aw) - _vdot(r, b_1)) - e) / scale)
+    d12 = _sel(scale * scale > _NE * _NE, d12, zv)
+    v12 = _Backward(zm, aw, zm, d12, zv, zv, zv, zv, zero, zero, zero, zero)
+    # -- AJoint 1.4: free joint inside the chain
+    rrt = _outer(r, r)
+    scala = 1.0 + _vdot(_vm(_vmul(r, m), a_1), r)
+    a14 = _msub(_mdiv(eye, m), _mdiv(rrt, m * scala))
+    rb_e = _vdot(r, b_1) + e
+    b14 = _vadd(_mv(a14, fe), _vmul(r, rb_e / scala))
+    c14 = _mdiv(rrt, scala)
+    d14 = _vsub(_mv(c14, fe), _vmul(r, m * rb_e / scala))
+    v14 = _Backward(a14, b14, c14, d14, zv, zv, zv, zv, zero, zero, zero, zero)
+    passive = _select(led & led_1, v11, _select(led, v12, v14))
+
+    # -- AJointActive 3.2: led, next not active (or ending)
+    scala = _vdot(r, a1r)
+    ok = jnp.abs(scala) > _NE
+    dw32 = _sel(ok, _vsub(big_l, _vmul(r, _vdot(r, a1l) / scala)), zv)
+    d32 = _sel(ok, _vdiv(_vmul(r, _vdot(r, _vsub(aw, b_1)) - e), scala), zv)
+    qw32 = _vdot(la1, dw32) - _vdot(big_l, zv)
+    q32 = (_vdot(la1, d32) + _vdot(big_l, b_1)) - _vdot(big_l, aw)
+    v32 = _Backward(zm, aw, zm, d32, zv, dw32, zv, zv, qw32, q32, zero, zero)
+    # -- AJointActive 3.3: free, next not active (or ending)
+    scala = (_vdot(r, a1r) * m) + 1
+    c33 = _outer(r, _vdiv(r, scala))
+    dw33 = _vsub(big_l, _vmul(r, (_vdot(r, a1l) * m) / scala))
+    d33 = _vdiv(_vmul(r, _vdot(r, fe) - (_vdot(r, b_1) + e) * m), scala)
+    a33 = _mdiv(_msub(eye, c33), m)
+    bw33 = _vdiv(dw33, -m)
+    b33 = _vdiv(_vsub(fe, d33), m)
+    p33 = _vsub(_vm(la1, c33), _vm(big_l, a33))
+    qw33 = _vdot(la1, dw33) - _vdot(big_l, bw33)
+    q33 = (_vdot(la1, d33) + _vdot(big_l, b_1)) - _vdot(big_l, b33)
+    v33 = _Backward(a33, b33, c33, d33, bw33, dw33, p33, zv, qw33, q33, zero, zero)
+
+    p_1, qw_1, q_1, bw_1 = nxt.P, nxt.Qw, nxt.Q, nxt.Bw
+    lbw1 = _vdot(big_l, bw_1)
+    la1l = _vdot(big_l, a1l)
+    # -- AJointActive 3.1: led, next active
+    k0 = _vdot(_vneg(r), a1r)
+    k1 = _vdot(r, a1l) - _vdot(r, bw_1)
+    k3 = _vdot(_vneg(r), a1l)
+    k4 = (_vdot(r, aw) - _vdot(r, b_1)) - e
+    k5 = _vdot(p_1, r) - _vdot(big_l, a1r)
+    k6 = ((_vdot(_vneg(p_1), big_l) + qw_1) + la1l) - lbw1
+    k8 = _vdot(p_1, big_l) - la1l
+    k9 = ((q_1 - _vdot(big_l, b_1)) + _vdot(big_l, aw)) - alpha_1
+    k11 = k5 * k1 - k0 * k6
+    # 3.1.1: force and torque not both determined; drop an equation.
+    degenerate = jnp.abs(k11) < _NE * 2
+    eq1 = jnp.abs(k0) + jnp.abs(k1)
+    eq2 = jnp.abs(k5) + jnp.abs(k6)
+    drop1 = degenerate & ((eq1 < _NE) | (eq1 < eq2))
+    drop2 = degenerate & ((eq2 < _NE) | (eq2 <= eq1))
+    k0 = jnp.where(drop1, 1.0, k0)
+    k1, k3, k4 = (jnp.where(drop1, 0.0, k) for k in (k1, k3, k4))
+    k6 = jnp.where(drop2, 1.0, k6)
+    k5, k8, k9 = (jnp.where(drop2, 0.0, k) for k in (k5, k8, k9))
+    _, k14, k15, k16, k17 = _k_solve(k0, k1, k3, k4, k5, k6, k8, k9)
+    dw31 = _vsub(_vadd(_vmul(r, k14), big_l), _vmul(big_l, k15))
+    d31 = _vsub(_vmul(r, k16), _vmul(big_l, k17))
+    qw31 = _vdot(la1, dw31) + lbw1 * k15
+    q31 = ((_vdot(la1, d31) + lbw1 * k17) + _vdot(big_l, b_1)) - _vdot(big_l, aw)
+    v31 = _Backward(zm, aw, zm, d31, zv, dw31, zv, zv, qw31, q31, k15, k17)
+    # -- AJointActive 3.4: free, next active
+    lsq = _vdot(big_l, big_l)
+    k0 = 1.0 / -m - _vdot(r, a1r)
+    k1 = _vdot(r, a1l) - _vdot(r, bw_1)
+    k2 = _vdiv(r, m)
+    k3 = _vdot(_vneg(r), a1l)
+    k4 = ((_vdot(r, fe) / m) - _vdot(r, b_1)) - e
+    k5 = _vdot(p_1, r) - _vdot(big_l, a1r)
+    k6 = (((_vdot(_vneg(p_1), big_l) + qw_1) + la1l) - lbw1) + lsq / m
+    k7 = _vdiv(big_l, m)
+    k8 = (_vdot(p_1, big_l) - la1l) - lsq / m
+    k9 = ((q_1 - _vdot(big_l, b_1)) + _vdot(big_l, fe) / m) - alpha_1
+    k11, k14, k15, k16, k17 = _k_solve(k0, k1, k3, k4, k5, k6, k8, k9)
+    k12 = _vdiv(_vsub(_vmul(k2, k6), _vmul(k7, k1)), k11)
+    k13 = _vdiv(_vsub(_vmul(k7, k0), _vmul(k2, k5)), k11)
+    c34 = _msub(_outer(r, k12), _outer(big_l, k13))
+    dw34 = _vsub(_vadd(_vmul(r, k14), big_l), _vmul(big_l, k15))
+    d34 = _vsub(_vmul(r, k16), _vmul(big_l, k17))
+    a34 = _mdiv(_msub(eye, c34), m)
+    bw34 = _vdiv(dw34, -m)
+    b34 = _vdiv(_vsub(fe, d34), m)
+    p34 = _vsub(_vadd(_vm(la1, c34), _vmul(k13, lbw1)), _vm(big_l, a34))
+    qw34 = (_vdot(la1, dw34) + lbw1 * k15) - _vdot(big_l, bw34)
+    q34 = ((_vdot(la1, d34) + lbw1 * k17) + _vdot(big_l, b_1)) - _vdot(big_l, b34)
+    v34 = _Backward(a34, b34, c34, d34, bw34, dw34, p34, k13, qw34, q34, k15, k17)
+    active_coefs = _select(
+        led & act_1, v31, _select(led, v32, _select(act_1, v34, v33))
+    )
+    return _select(act | act_1, active_coefs, passive)
+
+
 def solve(
     pos: jax.Array,
     vel: jax.Array,
@@ -321,146 +445,34 @@ def solve(
     proper = jnp.where(cons.stiff, stiff_acc, cons.alpha_w)
     active = cons.stiff | cons.const_acc
 
-    masses = [float(m) for m in model.MASSES]
-
-    def vec(arr, j):
-        return (arr[j, 0], arr[j, 1])
-
-    # ---- backwards: joint 9 (IsEnding: AJoint variants 1.1 / 1.3)
-    m = masses[N - 1]
-    aw = vec(cons.lead_acc, N - 1)
-    fe = vec(fe_arr, N - 1)
+    # ---- backwards: joint 9 (IsEnding: AJoint variants 1.1 / 1.3), then 8..0
+    m = float(model.MASSES[N - 1])
+    aw = (cons.lead_acc[N - 1, 0], cons.lead_acc[N - 1, 1])
+    fe = (fe_arr[N - 1, 0], fe_arr[N - 1, 1])
     v11 = _Backward(zm, aw, zm, zv, zv, zv, zv, zv, zero, zero, zero, zero)
     v13 = _Backward(_mdiv(eye, m), _vdiv(fe, m), zm, zv, zv, zv, zv, zv, *[zero] * 4)
-    coefs = [None] * N
-    coefs[N - 1] = _select(cons.led[N - 1], v11, v13)
+    last = _select(cons.led[N - 1], v11, v13)
 
-    for j in range(N - 2, -1, -1):
-        nxt = coefs[j + 1]
-        m = masses[j]
-        aw = vec(cons.lead_acc, j)
-        fe = vec(fe_arr, j)
-        r = vec(r_arr, j)
-        big_l = vec(l_arr, j)
-        e = e_arr[j]
-        a_1, b_1 = nxt.A, nxt.b
-        alpha_1 = proper[j + 1]
-        led = cons.led[j]
-        led_1 = cons.led[j + 1]
-        act = active[j]
-        act_1 = active[j + 1] if j + 1 < N - 1 else jnp.asarray(False)
-        ending_1 = j + 1 == N - 1
+    xs = (
+        jnp.asarray(model.MASSES[:-1], dtype),
+        (cons.lead_acc[:-1, 0], cons.lead_acc[:-1, 1]),
+        (fe_arr[:-1, 0], fe_arr[:-1, 1]),
+        (r_arr[:, 0], r_arr[:, 1]),
+        (l_arr[:, 0], l_arr[:, 1]),
+        e_arr,
+        proper[1:],
+        cons.led[:-1],
+        cons.led[1:],
+        active[:-1],
+        active[1:].at[-1].set(False),
+    )
 
-        a1r = _mv(a_1, r)
-        a1l = _mv(a_1, big_l)
-        la1 = _vm(big_l, a_1)
+    def body(nxt, x):
+        out = _joint_backward(nxt, x)
+        return out, out
 
-        # -- AJoint 1.1: led, next led
-        v11 = _Backward(zm, aw, zm, zv, zv, zv, zv, zv, zero, zero, zero, zero)
-        # -- AJoint 1.2: led, next free
-        scale = _vdot(r, a1r)
-        d12 = _vmul(r, ((_vdot(r, aw) - _vdot(r, b_1)) - e) / scale)
-        d12 = _sel(scale * scale > _NE * _NE, d12, zv)
-        v12 = _Backward(zm, aw, zm, d12, zv, zv, zv, zv, zero, zero, zero, zero)
-        # -- AJoint 1.4: free joint inside the chain
-        rrt = _outer(r, r)
-        scala = 1.0 + _vdot(_vm(_vmul(r, m), a_1), r)
-        a14 = _msub(_mdiv(eye, m), _mdiv(rrt, m * scala))
-        rb_e = _vdot(r, b_1) + e
-        b14 = _vadd(_mv(a14, fe), _vmul(r, rb_e / scala))
-        c14 = _mdiv(rrt, scala)
-        d14 = _vsub(_mv(c14, fe), _vmul(r, m * rb_e / scala))
-        v14 = _Backward(a14, b14, c14, d14, zv, zv, zv, zv, zero, zero, zero, zero)
-        passive = _select(led & led_1, v11, _select(led, v12, v14))
-
-        # -- AJointActive 3.2: led, next not active (or ending)
-        scala = _vdot(r, a1r)
-        ok = jnp.abs(scala) > _NE
-        dw32 = _sel(ok, _vsub(big_l, _vmul(r, _vdot(r, a1l) / scala)), zv)
-        d32 = _sel(ok, _vdiv(_vmul(r, _vdot(r, _vsub(aw, b_1)) - e), scala), zv)
-        qw32 = _vdot(la1, dw32) - _vdot(big_l, zv)
-        q32 = (_vdot(la1, d32) + _vdot(big_l, b_1)) - _vdot(big_l, aw)
-        v32 = _Backward(zm, aw, zm, d32, zv, dw32, zv, zv, qw32, q32, zero, zero)
-        # -- AJointActive 3.3: free, next not active (or ending)
-        scala = (_vdot(r, a1r) * m) + 1
-        c33 = _outer(r, _vdiv(r, scala))
-        dw33 = _vsub(big_l, _vmul(r, (_vdot(r, a1l) * m) / scala))
-        d33 = _vdiv(_vmul(r, _vdot(r, fe) - (_vdot(r, b_1) + e) * m), scala)
-        a33 = _mdiv(_msub(eye, c33), m)
-        bw33 = _vdiv(dw33, -m)
-        b33 = _vdiv(_vsub(fe, d33), m)
-        p33 = _vsub(_vm(la1, c33), _vm(big_l, a33))
-        qw33 = _vdot(la1, dw33) - _vdot(big_l, bw33)
-        q33 = (_vdot(la1, d33) + _vdot(big_l, b_1)) - _vdot(big_l, b33)
-        v33 = _Backward(a33, b33, c33, d33, bw33, dw33, p33, zv, qw33, q33, zero, zero)
-
-        if ending_1:
-            active_coefs = _select(led, v32, v33)
-        else:
-            p_1, qw_1, q_1, bw_1 = nxt.P, nxt.Qw, nxt.Q, nxt.Bw
-            lbw1 = _vdot(big_l, bw_1)
-            la1l = _vdot(big_l, a1l)
-            # -- AJointActive 3.1: led, next active
-            k0 = _vdot(_vneg(r), a1r)
-            k1 = _vdot(r, a1l) - _vdot(r, bw_1)
-            k3 = _vdot(_vneg(r), a1l)
-            k4 = (_vdot(r, aw) - _vdot(r, b_1)) - e
-            k5 = _vdot(p_1, r) - _vdot(big_l, a1r)
-            k6 = ((_vdot(_vneg(p_1), big_l) + qw_1) + la1l) - lbw1
-            k8 = _vdot(p_1, big_l) - la1l
-            k9 = ((q_1 - _vdot(big_l, b_1)) + _vdot(big_l, aw)) - alpha_1
-            k11 = k5 * k1 - k0 * k6
-            # 3.1.1: force and torque not both determined; drop an equation.
-            degenerate = jnp.abs(k11) < _NE * 2
-            eq1 = jnp.abs(k0) + jnp.abs(k1)
-            eq2 = jnp.abs(k5) + jnp.abs(k6)
-            drop1 = degenerate & ((eq1 < _NE) | (eq1 < eq2))
-            drop2 = degenerate & ((eq2 < _NE) | (eq2 <= eq1))
-            k0 = jnp.where(drop1, 1.0, k0)
-            k1, k3, k4 = (jnp.where(drop1, 0.0, k) for k in (k1, k3, k4))
-            k6 = jnp.where(drop2, 1.0, k6)
-            k5, k8, k9 = (jnp.where(drop2, 0.0, k) for k in (k5, k8, k9))
-            _, k14, k15, k16, k17 = _k_solve(k0, k1, k3, k4, k5, k6, k8, k9)
-            dw31 = _vsub(_vadd(_vmul(r, k14), big_l), _vmul(big_l, k15))
-            d31 = _vsub(_vmul(r, k16), _vmul(big_l, k17))
-            qw31 = _vdot(la1, dw31) + lbw1 * k15
-            q31 = ((_vdot(la1, d31) + lbw1 * k17) + _vdot(big_l, b_1)) - _vdot(
-                big_l, aw
-            )
-            v31 = _Backward(zm, aw, zm, d31, zv, dw31, zv, zv, qw31, q31, k15, k17)
-            # -- AJointActive 3.4: free, next active
-            lsq = _vdot(big_l, big_l)
-            k0 = 1.0 / -m - _vdot(r, a1r)
-            k1 = _vdot(r, a1l) - _vdot(r, bw_1)
-            k2 = _vdiv(r, m)
-            k3 = _vdot(_vneg(r), a1l)
-            k4 = ((_vdot(r, fe) / m) - _vdot(r, b_1)) - e
-            k5 = _vdot(p_1, r) - _vdot(big_l, a1r)
-            k6 = (((_vdot(_vneg(p_1), big_l) + qw_1) + la1l) - lbw1) + lsq / m
-            k7 = _vdiv(big_l, m)
-            k8 = (_vdot(p_1, big_l) - la1l) - lsq / m
-            k9 = ((q_1 - _vdot(big_l, b_1)) + _vdot(big_l, fe) / m) - alpha_1
-            k11, k14, k15, k16, k17 = _k_solve(k0, k1, k3, k4, k5, k6, k8, k9)
-            k12 = _vdiv(_vsub(_vmul(k2, k6), _vmul(k7, k1)), k11)
-            k13 = _vdiv(_vsub(_vmul(k7, k0), _vmul(k2, k5)), k11)
-            c34 = _msub(_outer(r, k12), _outer(big_l, k13))
-            dw34 = _vsub(_vadd(_vmul(r, k14), big_l), _vmul(big_l, k15))
-            d34 = _vsub(_vmul(r, k16), _vmul(big_l, k17))
-            a34 = _mdiv(_msub(eye, c34), m)
-            bw34 = _vdiv(dw34, -m)
-            b34 = _vdiv(_vsub(fe, d34), m)
-            p34 = _vsub(_vadd(_vm(la1, c34), _vmul(k13, lbw1)), _vm(big_l, a34))
-            qw34 = (_vdot(la1, dw34) + lbw1 * k15) - _vdot(big_l, bw34)
-            q34 = ((_vdot(la1, d34) + lbw1 * k17) + _vdot(big_l, b_1)) - _vdot(
-                big_l, b34
-            )
-            v34 = _Backward(
-                a34, b34, c34, d34, bw34, dw34, p34, k13, qw34, q34, k15, k17
-            )
-            active_coefs = _select(
-                led & act_1, v31, _select(led, v32, _select(act_1, v34, v33))
-            )
-        coefs[j] = _select(act | act_1, active_coefs, passive)
+    _, inner = jax.lax.scan(body, last, xs, reverse=True)
+    coefs = [jax.tree.map(lambda a, j=j: a[j], inner) for j in range(N - 1)] + [last]
 
     # ---- forwards
     fd = zv

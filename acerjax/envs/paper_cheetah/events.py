@@ -121,10 +121,6 @@ class _Carry(NamedTuple):
     trips: jax.Array  # () int32
 
 
-def _where(c, a, b):
-    return jax.tree.map(lambda x, y: jnp.where(c, x, y), a, b)
-
-
 def constraints(c: _Carry) -> chain.Constraints:
     """The chain's constraints for the trial flags (led = standing, etc.)."""
     idx = jnp.arange(N)
@@ -151,14 +147,13 @@ def constraints(c: _Carry) -> chain.Constraints:
     )
 
 
-def _scan_active_set(c: _Carry, cursor: jax.Array, caps: Caps):
+def _scan_active_set(c: _Carry, cursor: jax.Array):
     """The first check of ComputeAccelerations' ``for i`` loop that fires.
 
     Checks (i, k) in the C# order from flat index ``cursor = 4 i + k`` on, on
     the accepted solution: k = 0 lift-off, 1 limit release, 2 re-pin,
     3 re-lock (Manipulators.cs:686-769). Returns (fires, i, k).
     """
-    del caps
     idx = jnp.arange(N)
     plunging = idx == c.plunge
     clenching = idx == c.clench
@@ -194,19 +189,6 @@ def _fi_y(sol: chain.Solution) -> jax.Array:
     # Manipulators.cs:691-695: Fi = Fe + Fd - Fd_next (the force the ground holds).
     fd_next = jnp.concatenate([sol.fd[1:, 1], jnp.zeros(1, sol.fd.dtype)])
     return (sol.fe[:, 1] + sol.fd[:, 1]) - fd_next
-
-
-def _start_ca(c: _Carry, impact, phase) -> _Carry:
-    return c._replace(
-        trial_standing=c.standing,
-        trial_activity=c.activity,
-        mode=jnp.int32(_INIT),
-        iteration=jnp.int32(0),
-        impact=jnp.asarray(impact),
-        grounded0=c.standing,
-        location0=-c.activity,
-        phase=jnp.int32(phase),
-    )
 
 
 def _step_forward(pos, vel, acc, dt):
@@ -300,161 +282,197 @@ def control_torques(pos, vel, action, control):
     return taus, jnp.abs(clipped - u)
 
 
-def _begin_substep(c: _Carry, control, caps: Caps) -> _Carry:
-    """PerformAction's loop body up to GoAhead: torques, penalty, reset counters."""
+def _substep_torques(c: _Carry, control) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """PerformAction's loop body before GoAhead: torques, penalty, dt."""
     dt = jnp.asarray(model.SUBSTEP_DTS, c.pos.dtype)[c.substep]
     taus, excess = control_torques(c.pos, c.vel, c.action, control)
     penalty = c.clip_penalty
     for i in range(6):  # reward -= |t - u| tau_penalty dt / ext, joint by joint
         penalty = penalty - excess[i] * control.tau_penalty * dt / model.EXTERNAL_DT
-    zeros = jnp.zeros(N, jnp.int32)
-    stack = c.stack.at[0].set(dt)
-    return c._replace(
-        taus=taus,
-        clip_penalty=penalty,
-        nns=zeros,
-        nna=zeros,
-        stack=stack,
-        sp=jnp.int32(1),
-    )
+    return taus, penalty, dt
 
 
-def _begin_go_ahead(c: _Carry) -> _Carry:
-    """PrvGoAhead(top of stack) up to the post-step ComputeAccelerations."""
-    c = c._replace(substeps=c.substeps + 1)
-    pre = _start_ca(c, False, _PRE)
-    return _where(~c.ax_set, pre, _do_step(c))
-
-
-def _do_step(c: _Carry) -> _Carry:
-    dt = c.stack[c.sp - 1]
-    pos, vel = _step_forward(c.pos, c.vel, c.acc, dt)
-    c = c._replace(ax=c.acc, pos=pos, vel=vel, real_time=c.real_time + dt)
-    return _start_ca(c, False, _POST)
-
-
-def _after_ca(c: _Carry, control, caps: Caps) -> _Carry:
-    """What PrvGoAhead does once a ComputeAccelerations has finished."""
-    dtype = c.pos.dtype
-    # -- after the pre-step solve: step
-    from_pre = _do_step(c)
-
-    # -- after the post-step solve: halve, impact, or finish this interval
-    dt = c.stack[c.sp - 1]
-    halve = _max_timespan(c.pos, c.vel, c.acc, c.ax) < dt
-    fits = c.sp < caps.stack_depth
-    eps, ev_joint, ev_kind = _find_event(c)
-    event = ~(halve & fits) & (eps > 0)
-    back = jnp.where(halve & fits, dt, jnp.minimum(eps, dt))
-    pos_b, vel_b = _step_forward(c.pos, c.vel, c.ax, -back)
-    rolled = c._replace(acc=c.ax, pos=pos_b, vel=vel_b, real_time=c.real_time - back)
-
-    half = dt * 0.5
-    halved = rolled._replace(
-        stack=rolled.stack.at[c.sp - 1].set(half).at[c.sp].set(half),
-        sp=c.sp + 1,
-        halvings=c.halvings + 1,
-    )
-    halved = _begin_go_ahead(halved)
-
-    # Impact set-up (StopMovementDown / StopArcMovement before ImpactCore).
-    arc_v = chain.joint_arc_velocities(rolled.pos, rolled.vel)
-    is_ground = ev_kind == 1
-    onehot = jnp.arange(N) == ev_joint
-    impacting = rolled._replace(
-        standing=rolled.standing | (onehot & is_ground),
-        activity=jnp.where(
-            onehot & ~is_ground, jnp.where(ev_kind == 2, -1, 1), rolled.activity
-        ).astype(jnp.int32),
-        plunge=jnp.where(is_ground, ev_joint, -1).astype(jnp.int32),
-        plunge_aw=-rolled.vel[ev_joint],
-        clench=jnp.where(is_ground, -1, ev_joint).astype(jnp.int32),
-        clench_alpha=-arc_v[ev_joint],
-        stack=rolled.stack.at[c.sp - 1].set(jnp.minimum(eps, dt)),
-        events=c.events + 1,
-    )
-    impacting = _start_ca(impacting, True, _IMPACT)
-
-    # Interval finished: pop; next interval, next sub-step, or the end.
-    popped = c._replace(sp=c.sp - 1)
-    substep_over = popped.sp == 0
-    last = c.substep == model.SUBSTEP_DTS.shape[0] - 1
-    next_sub = _begin_substep(popped._replace(substep=c.substep + 1), control, caps)
-    nxt = _where(substep_over, next_sub, popped)
-    nxt = _begin_go_ahead(nxt)
-    finished = _where(substep_over & last, popped._replace(done=jnp.asarray(True)), nxt)
-
-    from_post = _where(halve & fits, halved, _where(event, impacting, finished))
-    from_post = from_post._replace(capped=from_post.capped | (halve & ~fits))
-
-    # -- after the impact solve: apply the velocity jumps (ImpactCore, then
-    # StopMovementDown zeroes the plunging joint's velocity).
-    vel_i = c.vel + c.acc
-    vel_i = jnp.where((jnp.arange(N) == c.plunge)[:, None], jnp.zeros((), dtype), vel_i)
-    from_impact = c._replace(
-        vel=vel_i, ax_set=jnp.asarray(False), plunge=jnp.int32(-1), clench=jnp.int32(-1)
-    )
-    from_impact = _start_ca(from_impact, False, _AFTER_IMPACT)
-
-    # -- after the post-impact solve: PrvGoAhead(ε) (its ax_set is true)
-    from_after = _begin_go_ahead(c)
-
-    out = _where(c.phase == _PRE, from_pre, from_post)
-    out = _where(c.phase == _IMPACT, from_impact, out)
-    return _where(c.phase == _AFTER_IMPACT, from_after, out)
+def _masked(mask, new, old):
+    return jnp.where(mask, new, old)
 
 
 def _trip(c: _Carry, control, caps: Caps) -> _Carry:
-    """One solve of the active-set loop, then whatever follows without a solve."""
+    """One solve of the active-set loop, then whatever follows without a solve.
+
+    The bookkeeping is a fixed sequence of masked stages (which one applies
+    depends on what the finished ComputeAccelerations was for), so each field
+    is touched a few times and nothing is computed twice.
+    """
+    idx = jnp.arange(N)
     sol = chain.solve(c.pos, c.vel, constraints(c), c.taus, c.impact)
-    arc_acc = chain.joint_arc_accelerations(c.pos, sol.acc)
-    at = jnp.arange(N) == c.joint
+
+    # ---- ComputeAccelerations: judge the trial
+    at = idx == c.joint
     a_y = jnp.sum(jnp.where(at, sol.acc[:, 1], 0.0))
+    arc_acc = chain.joint_arc_accelerations(c.pos, sol.acc)
     arc_acc_j = jnp.sum(jnp.where(at, arc_acc, 0.0))
     loc_j = jnp.sum(jnp.where(at, c.location0, 0))
     reject = ((c.mode == _LIFT) & (a_y < 0)) | (
         (c.mode == _RELEASE) & (arc_acc_j * loc_j > 0)
     )
-    accepted = c._replace(
-        standing=c.trial_standing,
-        activity=c.trial_activity,
-        acc=sol.acc,
-        tau_w=sol.tau_w,
-        fi_y=_fi_y(sol),
-    )
-    c = _where(reject, c, accepted)
+    keep = ~reject
+    standing = _masked(keep, c.trial_standing, c.standing)
+    activity = _masked(keep, c.trial_activity, c.activity)
+    acc = _masked(keep, sol.acc, c.acc)
+    tau_w = _masked(keep, sol.tau_w, c.tau_w)
+    fi_y = _masked(keep, _fi_y(sol), c.fi_y)
     # A rejected trial goes on with the next check of the same joint; anything
     # else starts a new C# iteration (`once_again`) from joint 0.
-    new_iteration = ~reject
     cursor = jnp.where(reject, 4 * c.joint + c.mode, 0)
-    iteration = jnp.where(new_iteration, c.iteration + 1, c.iteration)
+    iteration = jnp.where(keep, c.iteration + 1, c.iteration)
     over = iteration > caps.active_set_iterations
-    c = c._replace(iteration=iteration, capped=c.capped | over)
-    fires, i, k = _scan_active_set(c, cursor, caps)
+    c = c._replace(
+        standing=standing,
+        activity=activity,
+        acc=acc,
+        tau_w=tau_w,
+        fi_y=fi_y,
+        iteration=iteration,
+        capped=c.capped | over,
+    )
+    fires, i, k = _scan_active_set(c, cursor)
     fires = fires & ~over
-    onehot = jnp.arange(N) == i
+    ca_done = ~fires
+    onehot = idx == i
     trial_standing = jnp.where(
         onehot & (k == 0), False, jnp.where(onehot & (k == 2), True, c.standing)
     )
     trial_activity = jnp.where(
         onehot & (k == 1), 0, jnp.where(onehot & (k == 3), -c.location0, c.activity)
-    ).astype(jnp.int32)
+    )
     mode = jnp.where(k == 0, _LIFT, jnp.where(k == 1, _RELEASE, _COMMIT))
-    next_trial = c._replace(
-        trial_standing=trial_standing,
-        trial_activity=trial_activity,
-        mode=mode.astype(jnp.int32),
-        joint=i.astype(jnp.int32),
+    # Epilogue (Manipulators.cs:773-788).
+    nna = c.nna + (ca_done & (c.location0 != 0) & (c.activity == 0))
+    nns = c.nns + (ca_done & c.grounded0 & ~c.standing)
+
+    # ---- PrvGoAhead after the post-step solve: halve, impact or finish
+    post = ca_done & (c.phase == _POST)
+    top = c.sp - 1
+    dt = c.stack[top]
+    want_halve = _max_timespan(c.pos, c.vel, c.acc, c.ax) < dt
+    fits = c.sp < caps.stack_depth
+    halve = post & want_halve & fits
+    eps, ev_joint, ev_kind = _find_event(c)
+    event = post & ~halve & (eps > 0)
+    finish = post & ~halve & ~event
+    capped = c.capped | (post & want_halve & ~fits)
+    # Roll back to the start of the interval (halve) or to the crossing (event).
+    roll = halve | event
+    eps = jnp.minimum(eps, dt)
+    back = jnp.where(halve, dt, eps)
+    pos_b, vel_b = _step_forward(c.pos, c.vel, c.ax, -back)
+    pos = _masked(roll, pos_b, c.pos)
+    vel = _masked(roll, vel_b, c.vel)
+    acc = _masked(roll, c.ax, c.acc)
+    real_time = _masked(roll, c.real_time - back, c.real_time)
+    # Stack: halve → [.., dt/2, dt/2]; event → [.., ε] (the tail call); finish → pop.
+    half = dt * 0.5
+    stack = c.stack.at[top].set(jnp.where(halve, half, jnp.where(event, eps, dt)))
+    stack = stack.at[jnp.minimum(c.sp, caps.stack_depth - 1)].set(
+        jnp.where(halve, half, stack[jnp.minimum(c.sp, caps.stack_depth - 1)])
     )
-    # ComputeAccelerations' epilogue (Manipulators.cs:773-788).
-    finished = c._replace(
-        nna=c.nna + ((c.location0 != 0) & (c.activity == 0)),
-        nns=c.nns + (c.grounded0 & ~c.standing),
-        ax_set=jnp.asarray(True),
+    sp = c.sp + halve - finish
+    # Impact set-up (StopMovementDown / StopArcMovement before ImpactCore).
+    ev_at = idx == ev_joint
+    is_ground = ev_kind == 1
+    arc_v = chain.joint_arc_velocities(pos, vel)
+    standing = c.standing | (event & ev_at & is_ground)
+    activity = jnp.where(
+        event & ev_at & ~is_ground, jnp.where(ev_kind == 2, -1, 1), c.activity
     )
-    finished = _after_ca(finished, control, caps)
-    c = _where(fires, next_trial, finished)
-    return c._replace(trips=c.trips + 1)
+    plunge = jnp.where(event & is_ground, ev_joint, c.plunge)
+    plunge_aw = _masked(event, -vel[ev_joint], c.plunge_aw)
+    clench = jnp.where(event & ~is_ground, ev_joint, c.clench)
+    clench_alpha = _masked(event, -arc_v[ev_joint], c.clench_alpha)
+
+    # ---- after the impact solve: the velocity jumps (ImpactCore), then
+    # StopMovementDown zeroes the plunging joint's velocity.
+    imp = ca_done & (c.phase == _IMPACT)
+    vel_i = jnp.where((idx == c.plunge)[:, None], 0.0, vel + acc)
+    vel = _masked(imp, vel_i, vel)
+    ax_set = (c.ax_set | ca_done) & ~imp
+    plunge = jnp.where(imp, -1, plunge)
+    clench = jnp.where(imp, -1, clench)
+
+    # ---- an interval finished with the stack empty: next sub-step or the end
+    sub_over = finish & (sp == 0)
+    last = c.substep == model.SUBSTEP_DTS.shape[0] - 1
+    done = sub_over & last
+    new_sub = sub_over & ~last
+    substep = c.substep + new_sub
+    c = c._replace(
+        pos=pos,
+        vel=vel,
+        acc=acc,
+        real_time=real_time,
+        standing=standing,
+        activity=activity,
+        substep=substep,
+    )
+    taus_n, penalty_n, dt_n = _substep_torques(c, control)
+    taus = _masked(new_sub, taus_n, c.taus)
+    clip_penalty = _masked(new_sub, penalty_n, c.clip_penalty)
+    nns = jnp.where(new_sub, 0, nns)
+    nna = jnp.where(new_sub, 0, nna)
+    stack = stack.at[0].set(jnp.where(new_sub, dt_n, stack[0]))
+    sp = jnp.where(new_sub, 1, sp)
+
+    # ---- PrvGoAhead(top): the (pre-step solve and) step
+    begin = halve | (ca_done & (c.phase == _AFTER_IMPACT)) | (finish & ~done)
+    need_pre = begin & ~ax_set
+    do_step = (ca_done & (c.phase == _PRE)) | (begin & ax_set)
+    dt_top = stack[sp - 1]
+    pos_s, vel_s = _step_forward(pos, vel, acc, dt_top)
+    ax = _masked(do_step, acc, c.ax)
+    pos = _masked(do_step, pos_s, pos)
+    vel = _masked(do_step, vel_s, vel)
+    real_time = _masked(do_step, real_time + dt_top, real_time)
+
+    # ---- the next ComputeAccelerations, if one starts
+    start = event | imp | need_pre | do_step
+    phase = jnp.where(
+        event,
+        _IMPACT,
+        jnp.where(imp, _AFTER_IMPACT, jnp.where(need_pre, _PRE, _POST)),
+    )
+    return c._replace(
+        pos=pos,
+        vel=vel,
+        acc=acc,
+        real_time=real_time,
+        nns=nns,
+        nna=nna,
+        ax_set=ax_set,
+        trial_standing=jnp.where(start, standing, trial_standing),
+        trial_activity=jnp.where(start, activity, trial_activity).astype(jnp.int32),
+        mode=jnp.where(start, _INIT, mode).astype(jnp.int32),
+        joint=jnp.where(start, c.joint, i).astype(jnp.int32),
+        iteration=jnp.where(start, 0, iteration).astype(jnp.int32),
+        impact=jnp.where(start, event, c.impact),
+        grounded0=jnp.where(start, standing, c.grounded0),
+        location0=jnp.where(start, -activity, c.location0).astype(jnp.int32),
+        phase=jnp.where(start, phase, c.phase).astype(jnp.int32),
+        ax=ax,
+        stack=stack,
+        sp=sp.astype(jnp.int32),
+        plunge=plunge.astype(jnp.int32),
+        plunge_aw=plunge_aw,
+        clench=clench.astype(jnp.int32),
+        clench_alpha=clench_alpha,
+        taus=taus,
+        clip_penalty=clip_penalty,
+        substeps=c.substeps + begin,
+        halvings=c.halvings + halve,
+        events=c.events + event,
+        capped=capped,
+        done=done,
+        trips=c.trips + 1,
+    )
 
 
 def run_control_step(
@@ -469,10 +487,12 @@ def run_control_step(
     action,
     control,
     caps: Caps,
-):
+) -> _Carry:
     """The whole control step as one while loop; returns the final carry."""
     dtype = pos.dtype
     zeros_i = jnp.zeros(N, jnp.int32)
+    activity = activity.astype(jnp.int32)
+    ax_set = jnp.asarray(ax_set)
     c = _Carry(
         pos=pos,
         vel=vel,
@@ -480,23 +500,23 @@ def run_control_step(
         tau_w=tau_w,
         fi_y=jnp.zeros(N, dtype),
         standing=standing,
-        activity=activity.astype(jnp.int32),
+        activity=activity,
         nns=zeros_i,
         nna=zeros_i,
-        ax_set=jnp.asarray(ax_set),
+        ax_set=ax_set,
         real_time=jnp.asarray(real_time, dtype),
         trial_standing=standing,
-        trial_activity=activity.astype(jnp.int32),
+        trial_activity=activity,
         mode=jnp.int32(_INIT),
         joint=jnp.int32(0),
         iteration=jnp.int32(0),
         impact=jnp.asarray(False),
         grounded0=standing,
-        location0=-activity.astype(jnp.int32),
-        phase=jnp.int32(_PRE),
+        location0=-activity,
+        phase=jnp.where(ax_set, _POST, _PRE).astype(jnp.int32),
         ax=acc,
         stack=jnp.zeros(caps.stack_depth, dtype),
-        sp=jnp.int32(0),
+        sp=jnp.int32(1),
         plunge=jnp.int32(-1),
         plunge_aw=jnp.zeros(2, dtype),
         clench=jnp.int32(-1),
@@ -505,14 +525,25 @@ def run_control_step(
         action=jnp.asarray(action, dtype),
         taus=jnp.zeros(N, dtype),
         clip_penalty=jnp.zeros((), dtype),
-        substeps=jnp.int32(0),
+        substeps=jnp.int32(1),
         halvings=jnp.int32(0),
         events=jnp.int32(0),
         capped=jnp.asarray(False),
         done=jnp.asarray(False),
         trips=jnp.int32(0),
     )
-    c = _begin_go_ahead(_begin_substep(c, control, caps))
+    # Sub-step 0 up to its first solve: torques, then PrvGoAhead's step
+    # (after a pre-step solve when the accelerations are not current).
+    taus, penalty, dt = _substep_torques(c, control)
+    pos_s, vel_s = _step_forward(pos, vel, acc, dt)
+    c = c._replace(
+        taus=taus,
+        clip_penalty=penalty,
+        stack=c.stack.at[0].set(dt),
+        pos=_masked(ax_set, pos_s, pos),
+        vel=_masked(ax_set, vel_s, vel),
+        real_time=_masked(ax_set, c.real_time + dt, c.real_time),
+    )
 
     def cond(c):
         return ~c.done & (c.trips < caps.trips)

@@ -112,6 +112,7 @@ class StepInfo(NamedTuple):
       events: ``()`` int32, ground contacts and arc-limit impacts.
       capped: ``()`` bool, some loop hit its cap; the step is then not the C#
         one (which would have thrown or recursed further).
+      solves: ``()`` int32, chain solves (the while loop's trips; its cost).
     """
 
     clip_penalty: jax.Array
@@ -119,6 +120,7 @@ class StepInfo(NamedTuple):
     halvings: jax.Array
     events: jax.Array
     capped: jax.Array
+    solves: jax.Array
 
 
 # ---------------------------------------------------------------- link helpers
@@ -259,11 +261,14 @@ def state_from_internal(row: np.ndarray, names: Sequence[str]) -> WalkerState:
     )
 
 
+DEFAULT_CAPS = events.Caps()
+
+
 def control_step(
     state: WalkerState,
     action: jax.Array,
     control: ControlParams,
-    caps: events.Caps = events.Caps(),
+    caps: events.Caps = DEFAULT_CAPS,
 ) -> tuple[WalkerState, StepInfo]:
     """One 0.02 s control step (HalfCheetah.cs PerformAction, the physics part).
 
@@ -306,5 +311,6 @@ def control_step(
         halvings=c.halvings,
         events=c.events,
         capped=c.capped,
+        solves=c.trips,
     )
     return new, info
