@@ -32,7 +32,6 @@ is kept instead (same numbers, one solve fewer).
 
 from __future__ import annotations
 
-import dataclasses
 from typing import NamedTuple
 
 import jax
@@ -44,31 +43,41 @@ from acerjax.envs.paper_cheetah import chain, model
 N = model.N_JOINTS
 
 
-@dataclasses.dataclass(frozen=True)
-class Caps:
-    """Loop bounds (static). Reaching one sets ``StepInfo.capped``.
+# Size of the pending-interval stack (static); Caps.stack_depth may lower it.
+STACK_SIZE = 48
+
+
+class Caps(NamedTuple):
+    """Loop bounds; reaching one sets ``StepInfo.capped``.
+
+    A pytree of int leaves, so a lower cap (the tests use some) reuses the
+    compiled step instead of recompiling.
 
     Attributes:
       active_set_iterations: ComputeAccelerations' iterations; C# throws
-        ("Shuffling") past 30 (Manipulators.cs:678). Here the loop stops and the
-        current flags are kept.
-      stack_depth: pending sub-intervals, i.e. the halving depth + 1; C#'s
-        ``Contract.Requires(goAheadLevel <= 40)`` is compiled out, the recorded
-        runs reach depth 14. A halving that does not fit is skipped (the step is
-        taken whole).
+        ("Shuffling") past 30 (Manipulators.cs:678). Here that call stops and
+        keeps its current flags.
+      stack_depth: pending sub-intervals, the halving depth + 1, at most
+        :data:`STACK_SIZE`. C#'s ``Contract.Requires(goAheadLevel <= 40)`` is
+        compiled out; the recorded runs reach depth 14. A halving that does not
+        fit is skipped (the interval is taken whole).
       trips: solves per control step, a last resort against a loop that never
-        ends; the recorded runs need at most a few hundred. When reached the
+        ends (the recorded steps need at most a few hundred); when reached the
         step stops where it is.
     """
 
-    active_set_iterations: int = 30
-    stack_depth: int = 48
-    trips: int = 20000
+    active_set_iterations: int | jax.Array = 30
+    stack_depth: int | jax.Array = STACK_SIZE
+    trips: int | jax.Array = 20000
 
-    def __post_init__(self):
-        for f in dataclasses.fields(self):
-            if int(getattr(self, f.name)) < 1:
-                raise ValueError(f"Caps.{f.name} must be >= 1")
+
+def validate_caps(caps: Caps) -> None:
+    """Raises ValueError naming the field if a (concrete) cap is out of range."""
+    for name, value in caps._asdict().items():
+        if int(value) < 1:
+            raise ValueError(f"Caps.{name} must be >= 1, got {value}")
+    if int(caps.stack_depth) > STACK_SIZE:
+        raise ValueError(f"Caps.stack_depth must be <= {STACK_SIZE}")
 
 
 # Active-set trial modes.
@@ -355,7 +364,7 @@ def _trip(c: _Carry, control, caps: Caps) -> _Carry:
     top = c.sp - 1
     dt = c.stack[top]
     want_halve = _max_timespan(c.pos, c.vel, c.acc, c.ax) < dt
-    fits = c.sp < caps.stack_depth
+    fits = c.sp < jnp.minimum(caps.stack_depth, STACK_SIZE)
     halve = post & want_halve & fits
     eps, ev_joint, ev_kind = _find_event(c)
     event = post & ~halve & (eps > 0)
@@ -373,8 +382,8 @@ def _trip(c: _Carry, control, caps: Caps) -> _Carry:
     # Stack: halve → [.., dt/2, dt/2]; event → [.., ε] (the tail call); finish → pop.
     half = dt * 0.5
     stack = c.stack.at[top].set(jnp.where(halve, half, jnp.where(event, eps, dt)))
-    stack = stack.at[jnp.minimum(c.sp, caps.stack_depth - 1)].set(
-        jnp.where(halve, half, stack[jnp.minimum(c.sp, caps.stack_depth - 1)])
+    stack = stack.at[jnp.minimum(c.sp, STACK_SIZE - 1)].set(
+        jnp.where(halve, half, stack[jnp.minimum(c.sp, STACK_SIZE - 1)])
     )
     sp = c.sp + halve - finish
     # Impact set-up (StopMovementDown / StopArcMovement before ImpactCore).
@@ -515,7 +524,7 @@ def run_control_step(
         location0=-activity,
         phase=jnp.where(ax_set, _POST, _PRE).astype(jnp.int32),
         ax=acc,
-        stack=jnp.zeros(caps.stack_depth, dtype),
+        stack=jnp.zeros(STACK_SIZE, dtype),
         sp=jnp.int32(1),
         plunge=jnp.int32(-1),
         plunge_aw=jnp.zeros(2, dtype),

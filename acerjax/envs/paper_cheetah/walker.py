@@ -277,7 +277,7 @@ def control_step(
       action: ``[6]`` added to the PD term of joints p = 1, 2, 3, 6, 7, 8; NOT
         clipped (the clipping happens on ``u`` and is penalised, as in C#).
       control: the control law's parameters.
-      caps: the loops' bounds (static; hashable).
+      caps: the loops' bounds (a pytree; the defaults are the C# ones).
 
     Returns:
       The state after the 10 sub-steps, and :class:`StepInfo`.
