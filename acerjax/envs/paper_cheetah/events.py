@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from acerjax.envs.paper_cheetah import chain, model
+from acerjax.envs.paper_cheetah import chain, control, model
 
 N = model.N_JOINTS
 
@@ -266,38 +266,13 @@ def _find_event(c: _Carry):
     return eps[best], best // 3, best % 3 + 1
 
 
-def control_torques(pos, vel, action, control):
-    """StabilizedPD torques of one sub-step (HalfCheetah.cs:129-159).
-
-    Returns:
-      taus: ``[10]`` joint torques (0 except at p = 1, 2, 3, 6, 7, 8).
-      excess: ``[6]`` ``|clip(u) - u|`` per actuated joint.
-    """
-    dtype = pos.dtype
-    r, _ = chain.links(pos)
-    ref = jnp.broadcast_to(jnp.asarray([1.0, 0.0], dtype), r.shape)
-    arcs = chain.angle_to(ref, r)  # GetLinkArcs
-    dv = vel[1:] - vel[:-1]
-    ll = jnp.asarray(model.LINK_LENGTHS, dtype)
-    d_arcs = (-r[:, 1] * dv[:, 0] + r[:, 0] * dv[:, 1]) / ll  # GetLinkArcVelocities
-    p = model.ACTUATED
-    arc = arcs[p] - arcs[p - 1]
-    arc = chain.standardized_arc(arc - jnp.asarray(model.NOMINAL_ARCS[p - 1], dtype))
-    d_arc = d_arcs[p] - d_arcs[p - 1]
-    pd = jnp.arctan(-arc * control.kp - d_arc * control.kd) * 2 / model.PI
-    u = pd + action
-    clipped = jnp.clip(u, -1.0, 1.0)
-    taus = jnp.zeros(N, dtype).at[p].set(clipped * control.max_taus)
-    return taus, jnp.abs(clipped - u)
-
-
-def _substep_torques(c: _Carry, control) -> tuple[jax.Array, jax.Array, jax.Array]:
+def _substep_torques(c: _Carry, params) -> tuple[jax.Array, jax.Array, jax.Array]:
     """PerformAction's loop body before GoAhead: torques, penalty, dt."""
     dt = jnp.asarray(model.SUBSTEP_DTS, c.pos.dtype)[c.substep]
-    taus, excess = control_torques(c.pos, c.vel, c.action, control)
+    taus, excess = control.torques(c.pos, c.vel, c.action, params)
     penalty = c.clip_penalty
     for i in range(6):  # reward -= |t - u| tau_penalty dt / ext, joint by joint
-        penalty = penalty - excess[i] * control.tau_penalty * dt / model.EXTERNAL_DT
+        penalty = penalty - excess[i] * params.tau_penalty * dt / model.EXTERNAL_DT
     return taus, penalty, dt
 
 
@@ -305,7 +280,7 @@ def _masked(mask, new, old):
     return jnp.where(mask, new, old)
 
 
-def _trip(c: _Carry, control, caps: Caps) -> _Carry:
+def _trip(c: _Carry, params, caps: Caps) -> _Carry:
     """One solve of the active-set loop, then whatever follows without a solve.
 
     The bookkeeping is a fixed sequence of masked stages (which one applies
@@ -423,7 +398,7 @@ def _trip(c: _Carry, control, caps: Caps) -> _Carry:
         activity=activity,
         substep=substep,
     )
-    taus_n, penalty_n, dt_n = _substep_torques(c, control)
+    taus_n, penalty_n, dt_n = _substep_torques(c, params)
     taus = _masked(new_sub, taus_n, c.taus)
     clip_penalty = _masked(new_sub, penalty_n, c.clip_penalty)
     nns = jnp.where(new_sub, 0, nns)
@@ -494,7 +469,7 @@ def run_control_step(
     ax_set,
     real_time,
     action,
-    control,
+    params,
     caps: Caps,
 ) -> _Carry:
     """The whole control step as one while loop; returns the final carry."""
@@ -543,7 +518,7 @@ def run_control_step(
     )
     # Sub-step 0 up to its first solve: torques, then PrvGoAhead's step
     # (after a pre-step solve when the accelerations are not current).
-    taus, penalty, dt = _substep_torques(c, control)
+    taus, penalty, dt = _substep_torques(c, params)
     pos_s, vel_s = _step_forward(pos, vel, acc, dt)
     c = c._replace(
         taus=taus,
@@ -557,5 +532,5 @@ def run_control_step(
     def cond(c):
         return ~c.done & (c.trips < caps.trips)
 
-    c = jax.lax.while_loop(cond, lambda c: _trip(c, control, caps), c)
+    c = jax.lax.while_loop(cond, lambda c: _trip(c, params, caps), c)
     return c._replace(capped=c.capped | ~c.done)

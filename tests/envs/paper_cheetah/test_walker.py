@@ -157,6 +157,14 @@ def test_teacher_forced_steps_match(teacher_runs):
         flag_steps += [(name, int(t)) for t in np.flatnonzero(flags)]
         real_time = seq.internal[1:, seq.internal_names.index("real_time")]
         np.testing.assert_allclose(states.real_time, real_time, rtol=0, atol=1e-12)
+        # The clipping penalty is the part of the reward that internal rows
+        # cannot give (sequences.json: stored minus recomputed reward).
+        penalty = np.asarray(info.clip_penalty)
+        checks = seq.stats["checks"]
+        # (-1e-12: one random_s1 step has u = 1 + 1 ulp here, -2e-18 penalty)
+        nonzero = int((penalty < -1e-12).sum())
+        assert nonzero == checks["steps_with_nonzero_clip_penalty"], name
+        assert abs(penalty.min() - checks["reward_residual_min"]) <= 1e-9, name
         # TauW enters the reward where a joint is held at a limit.
         ref_tau = np.nan_to_num(seq.block("tau_w")[1:])
         held = seq.block("arc_activity")[1:] != 0
