@@ -279,3 +279,14 @@ def test_caps_stop_the_loops_instead_of_hanging():
     assert np.all(np.asarray(info.capped)) and np.all(np.asarray(info.solves) == 3)
     with pytest.raises(ValueError, match="Caps.stack_depth"):
         events.validate_caps(events.Caps(stack_depth=events.STACK_SIZE + 1))
+
+
+def test_control_params_validation_names_the_field():
+    walker.validate_control_params(walker.ControlParams())
+    with pytest.raises(ValueError, match="ControlParams.max_taus"):
+        walker.validate_control_params(walker.ControlParams(max_taus=jnp.ones(5)))
+    with pytest.raises(ValueError, match="ControlParams.kd"):
+        walker.validate_control_params(walker.ControlParams(kd=-1.0))
+    events.validate_caps(events.Caps())
+    with pytest.raises(ValueError, match="Caps.trips"):
+        events.validate_caps(events.Caps(trips=0))
