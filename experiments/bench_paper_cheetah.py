@@ -13,12 +13,12 @@ already run ``--warmup`` steps (the start pose is a fall, not a gait). A
 batch runs ``min(--steps, --work / batch)`` steps (at least ``--min-steps``),
 so large batches stay short.
 
-Under ``vmap`` the event loops of a step (sub-steps, halvings, contact and
-limit events, the active-set iterations) run until the slowest environment of
-the batch is done: the ``substeps`` columns give the mean over environments
-and the mean over steps of the batch's maximum, whose ratio is the work a
-batch does per useful sub-step. dotRL's C# simulator runs ≈ 1,250 control
-steps per second single-threaded (Mono, 2-core machine).
+Under ``vmap`` the event loop of a step (one chain solve per trip: sub-steps,
+halvings, contact and limit events, the active-set iterations) runs until the
+slowest environment of the batch is done: the ``solves`` columns give the
+mean over environments and the mean over steps of the batch's maximum, whose
+ratio is the work a batch does per useful solve. dotRL's C# simulator runs
+≈ 1,250 control steps per second single-threaded (Mono, 2-core machine).
 
 ``--deadline`` (s) bounds the whole run: a batch that would start after it
 is skipped (listed in the JSON).
@@ -51,8 +51,9 @@ CSHARP_STEPS_PER_S = 1250.0  # dotRL under Mono, one thread, 2-core machine
 def make_rollout(env: PaperHalfCheetah, batch: int, steps: int):
     """``rollout(states, key) -> (states, stats)``: ``steps`` vmapped steps.
 
-    ``stats``: sums over steps of the batch's mean and max sub-steps, events
-    and halvings, the count of bad or capped steps and the sum of rewards.
+    ``stats``: sums over steps of the batch's mean and max chain solves, its
+    mean sub-steps, events and halvings, the count of bad or capped steps and
+    the sum of rewards.
     """
     params = env.default_params
     step = jax.vmap(env.step, in_axes=(None, 0, 0, None))
@@ -61,8 +62,9 @@ def make_rollout(env: PaperHalfCheetah, batch: int, steps: int):
         actions = jax.random.uniform(key, (batch, 6), jnp.float64, -1.0, 1.0)
         _, states, reward, terminated, _, info = step(key, states, actions, params)
         per_step = {
+            "solves_mean": info["solves"].mean(),
+            "solves_max": info["solves"].max().astype(jnp.float64),
             "substeps_mean": info["substeps"].mean(),
-            "substeps_max": info["substeps"].max().astype(jnp.float64),
             "events_mean": info["events"].mean(),
             "halvings_mean": info["halvings"].mean(),
             "bad": terminated.sum(),
@@ -109,8 +111,9 @@ def bench(batch: int, steps: int, warmup: int, repeats: int) -> dict:
         "best_s": best,
         "steps_per_s": batch * steps / best,
         "us_per_env_step": 1e6 * best / (batch * steps),
+        "solves_mean": per_step["solves_mean"],
+        "solves_batch_max": per_step["solves_max"],
         "substeps_mean": per_step["substeps_mean"],
-        "substeps_batch_max": per_step["substeps_max"],
         "events_mean": per_step["events_mean"],
         "halvings_mean": per_step["halvings_mean"],
         "bad_steps": int(totals["bad"]),
@@ -215,7 +218,7 @@ def main(argv=None):
     else:
         print(
             f"{'batch':>6} {'steps':>6} {'compile s':>10} {'call s':>8} "
-            f"{'steps/s':>10} {'us/step':>9} {'x C#':>7} {'substeps':>9} "
+            f"{'steps/s':>10} {'us/step':>9} {'x C#':>7} {'solves':>7} "
             f"{'batch max':>9}"
         )
     for batch in args.batches:
@@ -230,7 +233,7 @@ def main(argv=None):
             f"{batch:6d} {steps:6d} {row['compile_s']:10.1f} {row['best_s']:8.3f} "
             f"{row['steps_per_s']:10.0f} {row['us_per_env_step']:9.1f} "
             f"{row['steps_per_s'] / CSHARP_STEPS_PER_S:7.2f} "
-            f"{row['substeps_mean']:9.2f} {row['substeps_batch_max']:9.2f}",
+            f"{row['solves_mean']:7.1f} {row['solves_batch_max']:9.1f}",
             flush=True,
         )
         _write(args.json, results | {"wall_s": time.perf_counter() - start})

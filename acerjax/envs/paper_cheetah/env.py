@@ -125,8 +125,9 @@ class PaperHalfCheetah(Environment[PaperCheetahState, PaperCheetahParams]):
     ``info``: ``success`` (mean trunk speed since the reset >=
     ``params.success_speed``), ``speed`` (trunk x velocity), ``distance``
     (trunk's unwrapped x run since the reset), ``clip_penalty``, the
-    physics' ``substeps``, ``halvings``, ``events``, ``capped`` (a loop of
-    the step hit its cap: the step is not faithful) and ``bad_state``.
+    physics' ``substeps``, ``halvings``, ``events``, ``solves`` (chain
+    solves, the step's cost), ``capped`` (a loop of the step hit its cap: the
+    step is not faithful) and ``bad_state``.
 
     Args:
       max_steps: the episode length of :attr:`default_params`.
@@ -245,6 +246,7 @@ class PaperHalfCheetah(Environment[PaperCheetahState, PaperCheetahParams]):
             "substeps": jnp.asarray(physics.substeps, jnp.int32),
             "halvings": jnp.asarray(physics.halvings, jnp.int32),
             "events": jnp.asarray(physics.events, jnp.int32),
+            "solves": jnp.asarray(physics.solves, jnp.int32),
             "capped": jnp.asarray(physics.capped, bool),
             "bad_state": terminated,
         }
