@@ -20,6 +20,7 @@ from acerjax.envs.paper_cheetah.env import (
     PaperCheetahState,
     PaperHalfCheetah,
     require_x64,
+    validate_params,
 )
 from acerjax.envs.paper_cheetah.observation import (
     NAMES,
@@ -47,4 +48,5 @@ __all__ = [
     "soft_step",
     "standardize",
     "state_ok",
+    "validate_params",
 ]

@@ -17,10 +17,12 @@ paper`` does) and nothing else changes.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from acerjax.envs.base import BoxActions, Environment
@@ -37,6 +39,7 @@ from acerjax.envs.paper_cheetah.walker import (
     control_step,
     start_state,
     translate,
+    validate_control_params,
 )
 
 ACTION_DIM = 6
@@ -81,6 +84,37 @@ class PaperCheetahParams:
     shift_at: jax.Array | float = 6.0
     shift_by: jax.Array | float = -5.0
     success_speed: jax.Array | float = 6.0
+
+
+def validate_params(params: PaperCheetahParams) -> None:
+    """Raises ``ValueError`` naming the field if concrete ``params`` are unusable.
+
+    Traced params (inside ``jit``/``vmap``) are not checked: validate them
+    where they are built.
+    """
+    try:
+        concrete = jax.tree.map(np.asarray, params)
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        return
+    validate_control_params(concrete.control)
+    steps = concrete.max_steps
+    if steps.shape != () or not np.issubdtype(steps.dtype, np.integer) or steps < 1:
+        raise ValueError(
+            f"PaperCheetahParams.max_steps must be an int >= 1, got {steps!r}"
+        )
+    for field in dataclasses.fields(RewardParams):
+        value = getattr(concrete.reward, field.name)
+        if value.shape != () or not np.isfinite(value) or value < 0:
+            raise ValueError(
+                f"PaperCheetahParams.reward.{field.name} must be a finite number "
+                f">= 0, got {value!r}"
+            )
+    for name in ("shift_at", "shift_by", "success_speed"):
+        value = getattr(concrete, name)
+        if value.shape != () or np.isnan(value):
+            raise ValueError(
+                f"PaperCheetahParams.{name} must be a number, got {value!r}"
+            )
 
 
 @struct.dataclass
@@ -181,8 +215,9 @@ class PaperHalfCheetah(Environment[PaperCheetahState, PaperCheetahParams]):
         Returns:
           ``(obs [31] float64, state)`` with ``state.time == 0``.
         """
-        del key, params  # deterministic start
+        del key  # deterministic start
         require_x64()
+        validate_params(params)
         return self.reset_to(start_state())
 
     def reset_to(self, walker: WalkerState) -> tuple[jax.Array, PaperCheetahState]:
@@ -208,6 +243,7 @@ class PaperHalfCheetah(Environment[PaperCheetahState, PaperCheetahParams]):
         """One control step (``PerformAction``); see the class docstring."""
         del key  # deterministic
         require_x64()
+        validate_params(params)
         action = jnp.asarray(action, jnp.float64)
         walker, physics = control_step(state.walker, action, params.control)
         raw = raw_observation(walker)

@@ -99,6 +99,27 @@ def test_float64_is_required():
         PaperHalfCheetah(max_steps=0)
 
 
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        (dict(max_steps=0), "PaperCheetahParams.max_steps"),
+        (dict(success_speed=np.nan), "PaperCheetahParams.success_speed"),
+        ("crush", "PaperCheetahParams.reward.crush_penalty"),
+        ("kp", "ControlParams.kp"),
+    ],
+)
+def test_bad_params_are_refused_naming_the_field(env, change, field):
+    params = env.default_params
+    if change == "crush":
+        params = params.replace(reward=params.reward.replace(crush_penalty=-3.0))
+    elif change == "kp":
+        params = params.replace(control=params.control.replace(kp=np.inf))
+    else:
+        params = params.replace(**change)
+    with pytest.raises(ValueError, match=field):
+        env.reset(jax.random.key(0), params)
+
+
 @pytest.mark.parametrize("name", SEQUENCES)
 def test_one_step_from_recorded_states(env, batch_step, name):
     # Teacher forcing through the environment: obs and reward of row t + 1,
