@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from acerjax.envs.paper_cheetah import chain, model
+from acerjax.envs.paper_cheetah import geometry, model
 
 
 def torques(pos, vel, action, params):
@@ -21,15 +21,15 @@ def torques(pos, vel, action, params):
       excess: ``[6]`` ``|clip(u) - u|`` per actuated joint.
     """
     dtype = pos.dtype
-    r, _ = chain.links(pos)
+    r, _ = geometry.links(pos)
     ref = jnp.broadcast_to(jnp.asarray([1.0, 0.0], dtype), r.shape)
-    arcs = chain.angle_to(ref, r)  # GetLinkArcs
+    arcs = geometry.angle_to(ref, r)  # GetLinkArcs
     dv = vel[1:] - vel[:-1]
     ll = jnp.asarray(model.LINK_LENGTHS, dtype)
     d_arcs = (-r[:, 1] * dv[:, 0] + r[:, 0] * dv[:, 1]) / ll  # GetLinkArcVelocities
     p = model.ACTUATED
     arc = arcs[p] - arcs[p - 1]
-    arc = chain.standardized_arc(arc - jnp.asarray(model.NOMINAL_ARCS[p - 1], dtype))
+    arc = geometry.standardized_arc(arc - jnp.asarray(model.NOMINAL_ARCS[p - 1], dtype))
     d_arc = d_arcs[p] - d_arcs[p - 1]
     pd = jnp.arctan(-arc * params.kp - d_arc * params.kd) * 2 / model.PI
     u = pd + action

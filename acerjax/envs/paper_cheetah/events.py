@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from acerjax.envs.paper_cheetah import chain, control, model
+from acerjax.envs.paper_cheetah import chain, control, geometry, model
 
 N = model.N_JOINTS
 
@@ -168,7 +168,7 @@ def _scan_active_set(c: _Carry, cursor: jax.Array):
     clenching = idx == c.clench
     always = jnp.asarray(model.ALWAYS_STIFF)
     early = c.iteration < N
-    arc_acc = chain.joint_arc_accelerations(c.pos, c.acc)
+    arc_acc = geometry.joint_arc_accelerations(c.pos, c.acc)
     lift = (
         ~plunging & c.standing & early & (c.nns < 4) & (c.fi_y > model.ZERO_THRESHOLD)
     )
@@ -209,7 +209,7 @@ def _step_forward(pos, vel, acc, dt):
 
 def _max_timespan(pos, vel, acc, ax):
     # GetMaxTimespan (Manipulators.cs:650-665).
-    _, big_l = chain.links(pos)
+    _, big_l = geometry.links(pos)
     dv = vel[1:] - vel[:-1]
     arc_v = jnp.abs(dv[:, 0] * big_l[:, 0] + dv[:, 1] * big_l[:, 1])
     max_arc_v = jnp.maximum(1e-20, jnp.max(arc_v))
@@ -243,9 +243,9 @@ def _find_event(c: _Carry):
     """
     dtype = c.pos.dtype
     always = jnp.asarray(model.ALWAYS_STIFF)
-    arc = chain.joint_arcs(c.pos)
-    arc_v = chain.joint_arc_velocities(c.pos, c.vel)
-    arc_a = chain.joint_arc_accelerations(c.pos, c.acc)
+    arc = geometry.joint_arcs(c.pos)
+    arc_v = geometry.joint_arc_velocities(c.pos, c.vel)
+    arc_a = geometry.joint_arc_accelerations(c.pos, c.acc)
     lo = jnp.asarray(model.MIN_ARCS, dtype)
     hi = jnp.asarray(model.MAX_ARCS, dtype)
     free = ~always & (c.activity == 0)
@@ -293,7 +293,7 @@ def _trip(c: _Carry, params, caps: Caps) -> _Carry:
     # ---- ComputeAccelerations: judge the trial
     at = idx == c.joint
     a_y = jnp.sum(jnp.where(at, sol.acc[:, 1], 0.0))
-    arc_acc = chain.joint_arc_accelerations(c.pos, sol.acc)
+    arc_acc = geometry.joint_arc_accelerations(c.pos, sol.acc)
     arc_acc_j = jnp.sum(jnp.where(at, arc_acc, 0.0))
     loc_j = jnp.sum(jnp.where(at, c.location0, 0))
     reject = ((c.mode == _LIFT) & (a_y < 0)) | (
@@ -364,7 +364,7 @@ def _trip(c: _Carry, params, caps: Caps) -> _Carry:
     # Impact set-up (StopMovementDown / StopArcMovement before ImpactCore).
     ev_at = idx == ev_joint
     is_ground = ev_kind == 1
-    arc_v = chain.joint_arc_velocities(pos, vel)
+    arc_v = geometry.joint_arc_velocities(pos, vel)
     standing = c.standing | (event & ev_at & is_ground)
     activity = jnp.where(
         event & ev_at & ~is_ground, jnp.where(ev_kind == 2, -1, 1), c.activity

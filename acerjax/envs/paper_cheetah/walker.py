@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from acerjax.envs.paper_cheetah import events, model
+from acerjax.envs.paper_cheetah import events, geometry, model
 
 
 @flax.struct.dataclass
@@ -126,26 +126,13 @@ class StepInfo(NamedTuple):
 # ---------------------------------------------------------------- link helpers
 
 
-def link_vectors(pos: jax.Array) -> jax.Array:
-    """``[10, 2]`` positions → ``[9, 2]`` vectors ``x[k+1] - x[k]`` of link k."""
-    return pos[1:] - pos[:-1]
-
-
 def link_directions(state: WalkerState) -> jax.Array:
     """``[9, 2]`` unit vectors of the links (``NextLink.r``; the observation's r).
 
     ``PostCalculate`` (AJoints.cs): ``r = rl / |rl|`` with ``rl = x[k+1] - x[k]``.
     """
-    rl = link_vectors(state.pos)
-    length = jnp.sqrt(rl[:, 0] * rl[:, 0] + rl[:, 1] * rl[:, 1])
-    return rl / length[:, None]
-
-
-def link_normals(pos: jax.Array) -> jax.Array:
-    """``[9, 2]`` link normals ``NextLink.L = TurnedLeft(rl) / |rl|^2`` (AJoints.cs)."""
-    rl = link_vectors(pos)
-    lsq = rl[:, 0] * rl[:, 0] + rl[:, 1] * rl[:, 1]
-    return jnp.stack([-rl[:, 1] / lsq, rl[:, 0] / lsq], axis=-1)
+    r, _ = geometry.links(state.pos)
+    return r
 
 
 def link_arc_velocities(state: WalkerState) -> jax.Array:
@@ -154,9 +141,8 @@ def link_arc_velocities(state: WalkerState) -> jax.Array:
     ``AJoint.GetLinkArcVelocity`` (AJoints.cs), the observation's ω; it uses
     the actual link length (through L), not the nominal one.
     """
-    dv = state.vel[1:] - state.vel[:-1]
-    big_l = link_normals(state.pos)
-    return dv[:, 0] * big_l[:, 0] + dv[:, 1] * big_l[:, 1]
+    _, big_l = geometry.links(state.pos)
+    return geometry.dot(state.vel[1:] - state.vel[:-1], big_l)
 
 
 def translate(state: WalkerState, dx: jax.ArrayLike) -> WalkerState:

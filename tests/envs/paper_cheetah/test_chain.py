@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from acerjax.envs.paper_cheetah import chain, model, walker
+from acerjax.envs.paper_cheetah import chain, geometry, model, walker
 
 N = model.N_JOINTS
 
@@ -50,7 +50,7 @@ def _constraints(led=(), lead_acc=None, stiff_limits=()):
 
 def _rigid_rates(pos, vel):
     # d/dt |x_{k+1} - x_k| / |.|: (v_{k+1} - v_k)·r_k, zero for rigid links.
-    r, _ = chain.links(pos)
+    r, _ = geometry.links(pos)
     return np.einsum("kd,kd->k", np.asarray(vel[1:] - vel[:-1]), np.asarray(r))
 
 
@@ -99,7 +99,7 @@ def test_impact_stops_the_plunging_joint_and_keeps_links_rigid(solve):
     np.testing.assert_allclose(after[0], 0.0, atol=1e-12)
     np.testing.assert_allclose(_rigid_rates(pos, after), 0.0, atol=1e-9)
     # Stiff joints 4 and 5 keep their arc rate (0 before, 0 after).
-    arc_rates = np.asarray(chain.joint_arc_velocities(pos, after))
+    arc_rates = np.asarray(geometry.joint_arc_velocities(pos, after))
     np.testing.assert_allclose(arc_rates[4:6], 0.0, atol=1e-9)
     # Torques are ignored under impact: the same jumps without them.
     sol0 = solve(pos, vel, cons, jnp.zeros(N), jnp.asarray(True))
@@ -111,16 +111,16 @@ def test_stiff_joint_keeps_its_arc_acceleration_zero_at_rest(solve):
     # acceleration is zero (the Baumgarte terms vanish at rest on target), and
     # the constraint torque TauW cancels the applied one.
     pos = walker.start_state().pos
-    arc2 = float(chain.joint_arcs(pos)[2])
+    arc2 = float(geometry.joint_arcs(pos)[2])
     taus = jnp.zeros(N).at[2].set(40.0)
     cons = _constraints(stiff_limits=[(2, arc2)])
     sol = solve(pos, jnp.zeros((N, 2)), cons, taus, jnp.asarray(False))
-    arc_acc = np.asarray(chain.joint_arc_accelerations(pos, sol.acc))
+    arc_acc = np.asarray(geometry.joint_arc_accelerations(pos, sol.acc))
     assert abs(arc_acc[2]) < 1e-8
     np.testing.assert_allclose(float(sol.tau_w[2]), -40.0, rtol=1e-9)
     # Free, the same torque bends joint 2.
     free = solve(pos, jnp.zeros((N, 2)), _constraints(), taus, jnp.asarray(False))
-    assert abs(float(chain.joint_arc_accelerations(pos, free.acc)[2])) > 1.0
+    assert abs(float(geometry.joint_arc_accelerations(pos, free.acc)[2])) > 1.0
 
 
 def test_angle_to_matches_arctan2_in_every_quadrant():
@@ -129,7 +129,7 @@ def test_angle_to_matches_arctan2_in_every_quadrant():
         [np.cos(0.3) * np.ones_like(angles), np.sin(0.3) * np.ones_like(angles)], 1
     )
     b = np.stack([np.cos(0.3 + angles), np.sin(0.3 + angles)], 1)
-    got = np.asarray(chain.angle_to(jnp.asarray(a), jnp.asarray(b)))
+    got = np.asarray(geometry.angle_to(jnp.asarray(a), jnp.asarray(b)))
     np.testing.assert_allclose(got, angles, rtol=0, atol=1e-12)
-    wrapped = np.asarray(chain.standardized_arc(jnp.asarray(angles + 2 * np.pi)))
+    wrapped = np.asarray(geometry.standardized_arc(jnp.asarray(angles + 2 * np.pi)))
     np.testing.assert_allclose(wrapped, angles, atol=1e-12)
