@@ -1,9 +1,9 @@
-"""dotRL's 2-D walker (``Manipulators.cs`` A2DWalker) and its StabilizedPD control.
+"""dotRL's 2-D walker (``Manipulators.cs`` A2DWalker): state, start, control step.
 
 The state carried between control steps, the start pose, the control step
-(``HalfCheetah.cs`` PerformAction: 10 sub-steps of PD-stabilised torques, each
-integrated by the event-driven ``GoAhead``, see :mod:`.events`) and the link
-quantities the observation reads. Everything is float64 when ``jax_enable_x64``
+(``HalfCheetah.cs`` PerformAction: 10 sub-steps of StabilizedPD torques,
+:mod:`.control`, each integrated by the event-driven ``GoAhead``,
+:mod:`.events`) and the link quantities the observation reads. Everything is float64 when ``jax_enable_x64``
 is on (the port matches the C# only in float64); this module never changes
 JAX's global configuration.
 
