@@ -3,9 +3,9 @@
 The state carried between control steps, the start pose, the control step
 (``HalfCheetah.cs`` PerformAction: 10 sub-steps of StabilizedPD torques,
 :mod:`.control`, each integrated by the event-driven ``GoAhead``,
-:mod:`.events`) and the link quantities the observation reads. Everything is float64 when ``jax_enable_x64``
-is on (the port matches the C# only in float64); this module never changes
-JAX's global configuration.
+:mod:`.events`) and the link quantities the observation reads. Everything is
+float64 when ``jax_enable_x64`` is on (the port matches the C# only in
+float64); this module never changes JAX's global configuration.
 
     state = start_state()
     state, info = jax.jit(control_step)(state, action, ControlParams())
