@@ -1,11 +1,11 @@
-"""dotRL's 2-D walker (``Manipulators.cs`` A2DWalker) and its StabilizedPD control.
+"""dotRL's 2-D walker (``Manipulators.cs`` A2DWalker): state, start, control step.
 
 The state carried between control steps, the start pose, the control step
-(``HalfCheetah.cs`` PerformAction: 10 sub-steps of PD-stabilised torques, each
-integrated by the event-driven ``GoAhead``, see :mod:`.events`) and the link
-quantities the observation reads. Everything is float64 when ``jax_enable_x64``
-is on (the port matches the C# only in float64); this module never changes
-JAX's global configuration.
+(``HalfCheetah.cs`` PerformAction: 10 sub-steps of StabilizedPD torques,
+:mod:`.control`, each integrated by the event-driven ``GoAhead``,
+:mod:`.events`) and the link quantities the observation reads. Everything is
+float64 when ``jax_enable_x64`` is on (the port matches the C# only in
+float64); this module never changes JAX's global configuration.
 
     state = start_state()
     state, info = jax.jit(control_step)(state, action, ControlParams())
@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from acerjax.envs.paper_cheetah import events, model
+from acerjax.envs.paper_cheetah import events, geometry, model
 
 
 @flax.struct.dataclass
@@ -126,26 +126,13 @@ class StepInfo(NamedTuple):
 # ---------------------------------------------------------------- link helpers
 
 
-def link_vectors(pos: jax.Array) -> jax.Array:
-    """``[10, 2]`` positions → ``[9, 2]`` vectors ``x[k+1] - x[k]`` of link k."""
-    return pos[1:] - pos[:-1]
-
-
 def link_directions(state: WalkerState) -> jax.Array:
     """``[9, 2]`` unit vectors of the links (``NextLink.r``; the observation's r).
 
     ``PostCalculate`` (AJoints.cs): ``r = rl / |rl|`` with ``rl = x[k+1] - x[k]``.
     """
-    rl = link_vectors(state.pos)
-    length = jnp.sqrt(rl[:, 0] * rl[:, 0] + rl[:, 1] * rl[:, 1])
-    return rl / length[:, None]
-
-
-def link_normals(pos: jax.Array) -> jax.Array:
-    """``[9, 2]`` link normals ``NextLink.L = TurnedLeft(rl) / |rl|^2`` (AJoints.cs)."""
-    rl = link_vectors(pos)
-    lsq = rl[:, 0] * rl[:, 0] + rl[:, 1] * rl[:, 1]
-    return jnp.stack([-rl[:, 1] / lsq, rl[:, 0] / lsq], axis=-1)
+    r, _ = geometry.links(state.pos)
+    return r
 
 
 def link_arc_velocities(state: WalkerState) -> jax.Array:
@@ -154,9 +141,8 @@ def link_arc_velocities(state: WalkerState) -> jax.Array:
     ``AJoint.GetLinkArcVelocity`` (AJoints.cs), the observation's ω; it uses
     the actual link length (through L), not the nominal one.
     """
-    dv = state.vel[1:] - state.vel[:-1]
-    big_l = link_normals(state.pos)
-    return dv[:, 0] * big_l[:, 0] + dv[:, 1] * big_l[:, 1]
+    _, big_l = geometry.links(state.pos)
+    return geometry.dot(state.vel[1:] - state.vel[:-1], big_l)
 
 
 def translate(state: WalkerState, dx: jax.ArrayLike) -> WalkerState:
