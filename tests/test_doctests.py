@@ -38,7 +38,6 @@ COVERED_ELSEWHERE = {
     "acerjax.experiment.fingerprint": "tests/experiment/test_experiment_doctests.py",
     "acerjax.experiment.progress": "tests/experiment/test_experiment_doctests.py",
     "acerjax.experiment.runner": "tests/experiment/test_experiment_doctests.py",
-    "acerjax.experiment.store": "tests/experiment/test_experiment_doctests.py",
     "acerjax.optim.fixed_point": "tests/optim/test_fixed_point_transform.py",
 }
 

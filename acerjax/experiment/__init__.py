@@ -12,6 +12,7 @@ its own learners (``docs/scaling.md``).
 
 from acerjax.experiment.checkpoint import (
     CheckpointError,
+    CheckpointStore,
     check_config,
     read_manifest,
     restore_checkpoint,
@@ -35,7 +36,6 @@ from acerjax.experiment.sharding import (
     sync_processes,
     unpad,
 )
-from acerjax.experiment.store import CheckpointStore
 
 __all__ = [
     "CheckpointError",

@@ -1,31 +1,17 @@
-"""One pytree checkpoint on orbax, with the checks orbax leaves to its user.
+"""Pytree checkpoints on orbax, with the checks orbax leaves to its user.
 
-A checkpoint is an orbax ``Composite`` of two items in a directory ``path``:
-
-* ``state/``: the pytree's leaves as a flat dict (``StandardSave``): leaf ``i``
-  as ``leaf_<i>`` (typed PRNG keys as their key data) and, as ``sha_<i>``, the
-  sha256 of each of its rows (leading-axis entries; of the whole leaf for a
-  0-d one), ``uint8[rows, 32]``;
-* ``manifest/``: JSON (``JsonSave``): per leaf its key path, shape, dtype and
-  PRNG implementation, plus the run's configuration, its fingerprint and
-  small metadata (e.g. the chunk).
-
-orbax makes the save atomic (it writes into a temporary directory and renames
-it), and with several processes (``jax.distributed``) every process writes its
-own shards, of the data and of their checksums alike, between orbax's
-barriers. What this module adds is the refusal of a checkpoint that must not
-be resumed: a partial one (no manifest), a corrupt one (bytes that differ
-from their checksum, unreadable or missing arrays), one from another
-configuration (the fingerprint, naming the differing fields) or of another
-structure. On restore with a sharding, each process reads and checks only the
-rows it holds, and the processes agree on the verdict before any goes on.
-
-The tree structure itself (dataclass and NamedTuple types, static fields)
-comes from the template passed to :func:`restore_checkpoint` (e.g.
-``jax.eval_shape`` of the init function): it cannot be rebuilt from files, and
-static fields are configuration, which the fingerprint covers. Weak types are
-not stored: restored arrays are strongly typed (the runner strips weak types
-before it saves).
+A checkpoint is an orbax ``Composite`` of two items: ``state/``, the leaves as
+a flat dict (``leaf_<i>``, typed PRNG keys as their key data) with the sha256
+of each leaf's rows (``sha_<i>``, ``uint8[rows, 32]``), and ``manifest/``,
+JSON: per leaf its key path, shape, dtype and PRNG implementation, the run's
+configuration, its fingerprint and small metadata (e.g. the chunk). orbax
+does the atomic commit, keep-N, listing and multi-host writes (each process
+its own shards of the data and of their checksums). This module refuses a
+checkpoint that must not be resumed: a partial, corrupt, foreign
+(configuration) or differently structured one, with a message that says
+which; the processes agree on the verdict before any goes on. The tree
+structure and static fields come from the template given to
+:func:`restore_checkpoint`; weak types are not stored.
 """
 
 from __future__ import annotations
@@ -41,23 +27,16 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
-from acerjax.experiment import fingerprint
-from acerjax.experiment.sharding import gather
-
-__all__ = [
-    "FORMAT",
-    "MANIFEST",
-    "STATE",
-    "CheckpointError",
-    "check_config",
-    "read_manifest",
-    "restore_checkpoint",
-    "save_checkpoint",
-]
+from acerjax.experiment.fingerprint import (
+    config_differences,
+    config_fingerprint,
+    describe_config,
+)
+from acerjax.experiment.sharding import gather, local_rows
 
 FORMAT = "acerjax-checkpoint-v2"
-STATE = "state"
-MANIFEST = "manifest"
+STATE, MANIFEST = "state", "manifest"
+STEP_PREFIX = "chunk"
 DIGEST = 32  # bytes of a sha256
 
 PyTree = TypeVar("PyTree")
@@ -69,13 +48,14 @@ class CheckpointError(RuntimeError):
 
 def _checkpointer() -> ocp.Checkpointer:
     # The items' handlers named, so that orbax can read each item's metadata.
-    handler = ocp.CompositeCheckpointHandler(
-        **{
-            STATE: ocp.StandardCheckpointHandler(),
-            MANIFEST: ocp.JsonCheckpointHandler(),
-        }
+    return ocp.Checkpointer(
+        ocp.CompositeCheckpointHandler(
+            **{
+                STATE: ocp.StandardCheckpointHandler(),
+                MANIFEST: ocp.JsonCheckpointHandler(),
+            }
+        )
     )
-    return ocp.Checkpointer(handler)
 
 
 def save_checkpoint(
@@ -87,15 +67,14 @@ def save_checkpoint(
 ) -> pathlib.Path:
     """Writes ``state`` to a new checkpoint directory ``path``, atomically.
 
-    With several processes every process calls it with the same (global)
-    arrays; each writes its own shards.
+    With several processes every process calls it alike; each writes its
+    own shards.
 
     Args:
       path: the directory to create; it must not exist yet.
       state: any pytree of arrays (jax, NumPy, typed PRNG keys) and scalars.
-      config: the run's configuration (anything
-        :func:`~acerjax.experiment.fingerprint.describe_config` accepts); its
-        description and fingerprint go into the manifest.
+      config: the run's configuration (see
+        :func:`~acerjax.experiment.fingerprint.describe_config`).
       metadata: small JSON-serialisable extras (e.g. ``{"chunk": 3}``), given
         back by :func:`read_manifest`.
 
@@ -118,20 +97,55 @@ def save_checkpoint(
     if final.exists():
         raise CheckpointError(f"cannot save: checkpoint {final} already exists")
     with _checkpointer() as ckptr:
-        ckptr.save(final, args=save_args(state, config=config, metadata=metadata))
+        ckptr.save(final, args=_save_args(state, config, metadata))
     return final
 
 
-def save_args(
-    state: Any, *, config: Any, metadata: Mapping[str, Any] | None = None
-) -> ocp.args.Composite:
-    """The orbax items of a checkpoint of ``state`` (see the module doc)."""
-    description = fingerprint.describe_config(config)
-    leaves, arrays = _encode(state)
+def _save_args(state: Any, config: Any, metadata: Mapping[str, Any] | None):
+    """The two orbax items of a checkpoint of ``state`` (see the module doc)."""
+    leaves, arrays, host = [], {}, {}
+    for i, (p, leaf) in enumerate(jax.tree_util.tree_flatten_with_path(state)[0]):
+        impl = str(jax.random.key_impl(leaf)) if _is_key(leaf) else None
+        value = jax.random.key_data(leaf) if impl else leaf
+        is_global = (
+            isinstance(value, jax.Array)
+            and not value.is_fully_addressable
+            and value.ndim > 0
+        )
+        if is_global:  # several processes write their own rows
+            arrays[f"leaf_{i:05d}"] = value
+            if value.size:
+                arrays[f"sha_{i:05d}"] = _global_digests(value)
+        elif isinstance(value, jax.Array):
+            # A global 0-d leaf is replicated: any shard is all of it.
+            full = value.is_fully_addressable
+            host[i] = value if full else value.addressable_shards[0].data
+        else:
+            # What the leaf becomes as a jax.Array (Python scalars get JAX's
+            # default dtypes), so that it restores as a JAX-built template has.
+            arr = np.asarray(value)
+            host[i] = value = arr.astype(jax.dtypes.canonicalize_dtype(arr.dtype))
+        leaves.append(
+            {
+                "path": jax.tree_util.keystr(p),
+                "shape": list(np.shape(leaf)),
+                "dtype": str(leaf.dtype if impl else value.dtype),
+                "key_impl": impl,
+                "stored_shape": list(np.shape(value)),
+                "stored_dtype": str(value.dtype),
+                "global": is_global,
+            }
+        )
+    # One device_get: a single host sync, not one per leaf.
+    for i, value in zip(host, jax.device_get(list(host.values())), strict=True):
+        arr = np.asarray(value, order="C")
+        if arr.size:  # orbax refuses zero-size arrays; the manifest says it all
+            arrays[f"leaf_{i:05d}"] = arr
+            arrays[f"sha_{i:05d}"] = _row_digests(arr)
     manifest = {
         "format": FORMAT,
-        "config_fingerprint": fingerprint.fingerprint_of_description(description),
-        "config": description,
+        "config_fingerprint": config_fingerprint(config),
+        "config": describe_config(config),
         "metadata": dict(metadata or {}),
         "processes": jax.process_count(),
         "leaves": leaves,
@@ -144,16 +158,13 @@ def save_args(
 def read_manifest(path: str | os.PathLike) -> dict[str, Any]:
     """Reads and sanity-checks a checkpoint's manifest.
 
-    Args:
-      path: a checkpoint directory written by :func:`save_checkpoint`.
-
     Returns:
       The manifest dict: ``format``, ``config_fingerprint``, ``config``,
       ``metadata``, ``processes`` and ``leaves``.
 
     Raises:
-      CheckpointError: no checkpoint at ``path``, no manifest (a partial
-        checkpoint) or an unreadable manifest (a corrupt one).
+      CheckpointError: no checkpoint at ``path``, a partial (no manifest) or
+        a corrupt (unreadable manifest) one.
 
     Example:
       >>> import tempfile
@@ -177,10 +188,8 @@ def read_manifest(path: str | os.PathLike) -> dict[str, Any]:
         )
     try:
         with _checkpointer() as ckptr:
-            items = ckptr.restore(
-                path, args=ocp.args.Composite(**{MANIFEST: ocp.args.JsonRestore()})
-            )
-        manifest = items[MANIFEST]
+            args = ocp.args.Composite(**{MANIFEST: ocp.args.JsonRestore()})
+            manifest = ckptr.restore(path, args=args)[MANIFEST]
     except Exception as e:  # orbax raises many types on a bad file
         raise CheckpointError(
             f"corrupt checkpoint {path}: bad {MANIFEST}: {type(e).__name__}: {e}"
@@ -192,18 +201,17 @@ def read_manifest(path: str | os.PathLike) -> dict[str, Any]:
     return manifest
 
 
-def check_config(path: str | os.PathLike, config: Any) -> None:
+def check_config(
+    path: str | os.PathLike, config: Any, manifest: Mapping[str, Any] | None = None
+) -> None:
     """Refuses a checkpoint written under another configuration.
 
-    :func:`restore_checkpoint` does this too; calling it first lets a caller
-    fail before building templates (tracing a learner takes seconds).
-
-    Args:
-      path: a checkpoint directory.
-      config: the current run's configuration.
+    :func:`restore_checkpoint` does this too; calling it first fails before
+    building templates (tracing a learner takes seconds). ``manifest``: the
+    checkpoint's, if already read.
 
     Raises:
-      CheckpointError: the fingerprints differ (the message lists the
+      CheckpointError: the fingerprints differ (the message names the
         differing fields), or the checkpoint is missing or partial.
 
     Example:
@@ -212,8 +220,15 @@ def check_config(path: str | os.PathLike, config: Any) -> None:
       >>> _ = save_checkpoint(d, {"x": 1}, config={"lr": 0.1})
       >>> check_config(d, {"lr": 0.1})  # no exception: same configuration
     """
-    path = pathlib.Path(path).resolve()
-    _check_config(path, read_manifest(path), config)
+    manifest = read_manifest(path) if manifest is None else manifest
+    wanted, found = config_fingerprint(config), manifest.get("config_fingerprint")
+    if found != wanted:
+        diffs = config_differences(manifest.get("config"), describe_config(config))
+        raise CheckpointError(
+            f"checkpoint {pathlib.Path(path).resolve()} was written by a different "
+            f"configuration (fingerprint {str(found)[:12]}, this run {wanted[:12]}); "
+            f"differing fields: {'; '.join(diffs) or 'none recorded'}"
+        )
 
 
 def restore_checkpoint(
@@ -226,31 +241,25 @@ def restore_checkpoint(
     """Restores a checkpoint into the structure of ``like``, verifying it.
 
     Args:
-      path: a checkpoint directory written by :func:`save_checkpoint` (or a
-        step of :class:`~acerjax.experiment.store.CheckpointStore`).
-      like: a template with the saved pytree's structure: the pytree itself,
-        or ``jax.eval_shape`` of the function that builds it. Only structure,
-        shapes and dtypes are read.
-      config: the current run's configuration; it must have the fingerprint
-        stored in the checkpoint.
-      sharding: where the leaves go: one ``jax.sharding.Sharding`` for every
-        leaf, or a pytree of them (or of ``None``) with ``like``'s structure;
-        ``None`` puts a leaf on the default device. With several processes
-        and a sharding, each process reads and checks only the rows it holds
-        of a leaf that several processes wrote; any other leaf every process
-        reads (and checks) whole.
+      path: a checkpoint directory (:func:`save_checkpoint`, or a step of
+        :class:`CheckpointStore`).
+      like: a template with the saved structure: the pytree, or
+        ``jax.eval_shape`` of the function that builds it.
+      config: the current run's configuration; its fingerprint must match.
+      sharding: one ``jax.sharding.Sharding`` for every leaf, or a pytree of
+        them (or of ``None``: the default device) shaped like ``like``. With
+        several processes each then reads and checks only its own rows of a
+        leaf they wrote together; other leaves each reads whole.
 
     Returns:
-      A pytree with ``like``'s structure whose leaves are ``jax.Array`` s
-      (typed PRNG keys as typed keys of their saved implementation), equal bit
-      for bit to the saved ones.
+      ``like``'s structure with ``jax.Array`` leaves (typed keys of their
+      saved implementation), equal bit for bit to the saved ones.
 
     Raises:
-      CheckpointError: the checkpoint is missing, partial, corrupt (a row's
-        bytes differ from their checksum, an array file is unreadable), from a
-        different configuration, or of a different structure than ``like``.
-        With several processes, every process raises if any one finds a
-        corrupt row.
+      CheckpointError: the checkpoint is missing, partial, corrupt (a row
+        differs from its checksum, an array is unreadable), from another
+        configuration or of another structure; with several processes, on
+        every process if any one finds a corrupt row.
 
     Example:
       >>> import tempfile
@@ -264,10 +273,10 @@ def restore_checkpoint(
     """
     path = pathlib.Path(path).resolve()
     manifest = read_manifest(path)
-    _check_config(path, manifest, config)
-    expected, treedef = _describe_template(like)
+    check_config(path, config, manifest)
     saved = manifest["leaves"]
-    _check_structure(path, saved, expected)
+    flat, treedef = jax.tree_util.tree_flatten_with_path(like)
+    _check_structure(path, saved, [_describe_leaf(p, x) for p, x in flat])
     if sharding is None or isinstance(sharding, jax.sharding.Sharding):
         places = [sharding] * len(saved)
     else:
@@ -280,47 +289,38 @@ def restore_checkpoint(
     ]
     arrays, digests = _read_arrays(path, saved, shardings)
     error = None
-    for i, entry in enumerate(saved):
-        row = _first_altered_row(arrays[i], digests[i])
+    for i, (arr, sha) in enumerate(zip(arrays, digests, strict=True)):
+        row = _first_altered_row(arr, sha)
         if row is not None:
             error = (
-                f"corrupt checkpoint {path}: leaf {i} {entry['path']} does not "
+                f"corrupt checkpoint {path}: leaf {i} {saved[i]['path']} does not "
                 "match its sha256 checksum (the array data was altered)"
                 + (f", in row {row}" if row >= 0 else "")
             )
             break
     # With several processes a corrupt row seen by one stops them all.
-    agree(error, f"corrupt checkpoint {path}")
+    _agree(error, f"corrupt checkpoint {path}")
     leaves = []
-    for arr, entry, s, place, want in zip(
-        arrays, saved, shardings, places, expected, strict=True
-    ):
-        if s is None:
-            arr = _place(arr, place)
+    for i, (arr, entry) in enumerate(zip(arrays, saved, strict=True)):
+        if shardings[i] is None:
+            arr = _place(arr, places[i])
         if entry["key_impl"] is not None:
             arr = jax.random.wrap_key_data(arr, impl=entry["key_impl"])
-        if (list(arr.shape), str(arr.dtype)) != (want["shape"], want["dtype"]):
+        if [list(arr.shape), str(arr.dtype)] != [entry["shape"], entry["dtype"]]:
             raise CheckpointError(
-                f"corrupt checkpoint {path}: leaf {len(leaves)} {entry['path']} "
-                f"decodes to {arr.dtype}{list(arr.shape)}, the manifest says "
+                f"corrupt checkpoint {path}: leaf {i} {entry['path']} decodes to "
+                f"{arr.dtype}{list(arr.shape)}, the manifest says "
                 f"{entry['dtype']}{entry['shape']}"
             )
         leaves.append(arr)
     return jax.tree_util.tree_unflatten(treedef, leaves)
 
 
-def agree(error: str | None, what: str) -> None:
-    """All processes raise if any failed (several processes; else just this).
+def _agree(error: str | None, what: str) -> None:
+    """Every process raises if any has an ``error`` (a barrier, too).
 
-    It is also a barrier: no process goes on before every one has got here.
-
-    Args:
-      error: what went wrong on this process, or ``None``.
-      what: the start of the message of processes that did not fail.
-
-    Raises:
-      CheckpointError: ``error`` on the process that failed, ``what`` and the
-        failed processes' indices on the others.
+    The one that failed raises its ``error``; the others ``what`` and the
+    failed processes' indices.
     """
     failed = np.asarray([error is not None], np.int32)
     if jax.process_count() > 1:
@@ -332,7 +332,106 @@ def agree(error: str | None, what: str) -> None:
         raise CheckpointError(f"{what}: process(es) {which} failed (see their log)")
 
 
-# --- encoding ---------------------------------------------------------------
+class CheckpointStore:
+    """Per-chunk checkpoints in a directory: orbax's ``CheckpointManager``.
+
+    ``<directory>/chunk_000007/`` is the checkpoint taken after chunk 7
+    (0-based). orbax commits each save atomically, never lists an unfinished
+    one, removes what a killed save left when the store is opened, keeps the
+    newest ``keep``, and does the barriers of several processes (each makes
+    the same calls).
+
+    Example:
+      >>> import tempfile
+      >>> store = CheckpointStore(tempfile.mkdtemp(), keep=2)
+      >>> for c in range(4):
+      ...     _ = store.save(c, {"x": jnp.full(2, c)}, config="toy")
+      >>> store.chunks(), store.latest()
+      ([2, 3], 3)
+      >>> store.restore(3, {"x": jnp.zeros(2, int)}, config="toy")["x"].tolist()
+      [3, 3]
+      >>> store.close()
+    """
+
+    def __init__(self, directory: str | os.PathLike, *, keep: int = 2):
+        """Opens (and creates) ``directory``; :meth:`save` keeps ``keep`` >= 1."""
+        if not isinstance(keep, int) or isinstance(keep, bool) or keep < 1:
+            raise ValueError(f"keep must be an int >= 1, got {keep!r}")
+        self.directory = pathlib.Path(directory).resolve()
+        self._manager = ocp.CheckpointManager(
+            self.directory,
+            options=ocp.CheckpointManagerOptions(
+                max_to_keep=keep,
+                step_prefix=STEP_PREFIX,
+                step_format_fixed_length=6,
+                # The runner logs a chunk only after its save returns: the
+                # commit must be done by then.
+                enable_async_checkpointing=False,
+                cleanup_tmp_directories=True,
+                save_root_metadata=False,
+                create=True,
+            ),
+            item_names=(STATE, MANIFEST),
+        )
+
+    def close(self) -> None:
+        """Waits for orbax's background work and releases it."""
+        self._manager.close()
+
+    def __enter__(self) -> CheckpointStore:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def path(self, chunk: int) -> pathlib.Path:
+        """The directory of the checkpoint taken after ``chunk``."""
+        return self.directory / f"{STEP_PREFIX}_{chunk:06d}"
+
+    def chunks(self) -> list[int]:
+        """The chunks that have a committed checkpoint, ascending."""
+        self._manager.reload()
+        return sorted(self._manager.all_steps())
+
+    def latest(self) -> int | None:
+        """The newest committed chunk, or ``None`` when there is none."""
+        return max(self.chunks(), default=None)
+
+    def save(self, chunk: int, state: Any, *, config: Any) -> pathlib.Path:
+        """Commits the checkpoint of ``chunk``; returns its directory.
+
+        Raises:
+          CheckpointError: the checkpoint of ``chunk`` exists already.
+        """
+        args = _save_args(state, config, {"chunk": chunk})
+        try:
+            self._manager.save(chunk, args=args, force=True)
+        except ocp.checkpoint_manager.StepAlreadyExistsError as e:
+            raise CheckpointError(
+                f"cannot save: checkpoint {self.path(chunk)} already exists"
+            ) from e
+        self._manager.wait_until_finished()
+        return self.path(chunk)
+
+    def restore(
+        self, chunk: int, like: PyTree, *, config: Any, sharding: Any = None
+    ) -> PyTree:
+        """:func:`restore_checkpoint` of ``chunk``'s checkpoint.
+
+        Raises:
+          CheckpointError: as :func:`restore_checkpoint`, or the manifest names
+            another chunk (a renamed checkpoint).
+        """
+        path = self.path(chunk)
+        recorded = read_manifest(path)["metadata"].get("chunk")
+        if recorded != chunk:
+            raise CheckpointError(
+                f"corrupt checkpoint {path}: its manifest is for chunk {recorded}"
+            )
+        return restore_checkpoint(path, like, config=config, sharding=sharding)
+
+
+# --- helpers ----------------------------------------------------------------
 
 
 def _is_key(x: Any) -> bool:
@@ -351,134 +450,49 @@ def _row_digests(arr: np.ndarray) -> np.ndarray:
 
 
 def _global_digests(x: jax.Array) -> jax.Array:
-    """The row digests of a global array, computed where its rows live.
+    """Row digests of a global array: a global array split like it by rows."""
+    rows, local = local_rows(x)  # refuses a leaf split along a trailing axis
+    digests = _row_digests(local)
+    spec = x.sharding.spec
+    row_spec = jax.sharding.PartitionSpec(spec[0] if spec else None)
 
-    Each process hashes the rows of its own shards; the digests are a global
-    ``uint8[rows, 32]`` array laid out like ``x``, so orbax writes each
-    process's digests next to its data.
-    """
-    blocks = {}
-    for shard in x.addressable_shards:
-        (start, stop, _), *rest = (
-            i.indices(n) for i, n in zip(shard.index, x.shape, strict=True)
-        )
-        if any(r != (0, n, 1) for r, n in zip(rest, x.shape[1:], strict=True)):
-            raise ValueError(
-                f"cannot checksum a leaf {x.shape} split along a trailing axis; "
-                "multi-process checkpoints need leaves split by rows"
-            )
-        if (start, stop) not in blocks:
-            blocks[(start, stop)] = _row_digests(np.asarray(shard.data))
-    spec = getattr(x.sharding, "spec", None)
-    sharding = (
-        jax.sharding.NamedSharding(x.sharding.mesh, jax.sharding.PartitionSpec(spec[0]))
-        if spec
-        else x.sharding
-    )
-
-    def rows(index):
+    def block(index):
         start, stop, _ = index[0].indices(x.shape[0])
-        return blocks[(start, stop)]
+        at = int(np.searchsorted(rows, start))
+        return digests[at : at + stop - start]
 
-    return jax.make_array_from_callback((x.shape[0], DIGEST), sharding, rows)
-
-
-def _encode(state: Any) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-    """Manifest entries, and the arrays and row digests to save."""
-    flat = jax.tree_util.tree_flatten_with_path(state)[0]
-    host_values, host_at = [], []
-    entries, arrays = [], {}
-    for i, (p, leaf) in enumerate(flat):
-        impl = str(jax.random.key_impl(leaf)) if _is_key(leaf) else None
-        value = jax.random.key_data(leaf) if impl else leaf
-        is_global = (
-            isinstance(value, jax.Array)
-            and not value.is_fully_addressable
-            and value.ndim > 0
-        )
-        if is_global:
-            arrays[f"leaf_{i:05d}"] = value
-            if value.size:
-                arrays[f"sha_{i:05d}"] = _global_digests(value)
-        else:
-            if isinstance(value, jax.Array) and not value.is_fully_addressable:
-                value = value.addressable_shards[0].data  # a replicated 0-d leaf
-            if not isinstance(value, jax.Array):
-                # Store what the leaf becomes as a jax.Array (Python scalars get
-                # JAX's default dtypes, float64 is float32 unless x64 is on),
-                # so the restored leaf has the dtype a template built by JAX has.
-                arr = np.asarray(value)
-                value = arr.astype(jax.dtypes.canonicalize_dtype(arr.dtype))
-            host_values.append(value)
-            host_at.append(i)
-        entries.append(
-            {
-                "path": jax.tree_util.keystr(p),
-                "shape": list(np.shape(leaf)),
-                "dtype": str(leaf.dtype if impl else value.dtype),
-                "key_impl": impl,
-                "stored_shape": list(np.shape(value)),
-                "stored_dtype": str(value.dtype),
-                "global": is_global,
-            }
-        )
-    # One device_get for the host leaves: a single host sync, not one per leaf.
-    # order="C", not np.ascontiguousarray: that one turns 0-d arrays into 1-d.
-    for i, value in zip(host_at, jax.device_get(host_values), strict=True):
-        arr = np.asarray(value, order="C")
-        # orbax refuses zero-size arrays; their shape and dtype say it all.
-        if arr.size:
-            arrays[f"leaf_{i:05d}"] = arr
-            arrays[f"sha_{i:05d}"] = _row_digests(arr)
-    return entries, arrays
+    sharding = jax.sharding.NamedSharding(x.sharding.mesh, row_spec)
+    return jax.make_array_from_callback((x.shape[0], DIGEST), sharding, block)
 
 
-def _describe_template(like: Any) -> tuple[list[dict[str, Any]], Any]:
-    flat, treedef = jax.tree_util.tree_flatten_with_path(like)
-    expected = []
-    for p, leaf in flat:
-        if hasattr(leaf, "dtype") and hasattr(leaf, "shape"):
-            shape, dtype = leaf.shape, leaf.dtype
-        else:
-            aval = jax.eval_shape(lambda x=leaf: jnp.asarray(x))
-            shape, dtype = aval.shape, aval.dtype
-        if not _is_key(leaf):
-            dtype = jax.dtypes.canonicalize_dtype(dtype)
-        entry = {"path": jax.tree_util.keystr(p), "shape": list(shape)}
-        expected.append(entry | {"dtype": str(dtype)})
-    return expected, treedef
-
-
-# --- reading ----------------------------------------------------------------
+def _describe_leaf(path: Any, leaf: Any) -> dict[str, Any]:
+    """A template leaf's key path, shape and (canonical) dtype."""
+    if not (hasattr(leaf, "dtype") and hasattr(leaf, "shape")):
+        leaf = jax.eval_shape(jnp.asarray, leaf)  # a Python scalar
+    dtype = leaf.dtype if _is_key(leaf) else jax.dtypes.canonicalize_dtype(leaf.dtype)
+    return {
+        "path": jax.tree_util.keystr(path),
+        "shape": list(leaf.shape),
+        "dtype": str(dtype),
+    }
 
 
 def _read_arrays(
     path: pathlib.Path, saved: list[dict[str, Any]], shardings: list[Any]
 ) -> tuple[list[Any], list[Any]]:
-    """Each leaf's stored array and row digests (``None`` for an empty leaf).
+    """Each leaf's stored array and row digests (``None``: an empty leaf).
 
-    Host arrays where ``shardings[i]`` is ``None``, else global arrays of
-    which this process holds its own rows.
+    Host arrays where ``shardings[i]`` is ``None``, else global arrays.
     """
-    state_dir = path / STATE
-    if not state_dir.is_dir():
+    if not (path / STATE).is_dir():
         raise CheckpointError(f"corrupt checkpoint {path}: {STATE}/ is missing")
     try:
         with _checkpointer() as ckptr:
             on_disk = ckptr.metadata(path).item_metadata[STATE]
-            on_disk = dict(on_disk.tree if hasattr(on_disk, "tree") else on_disk)
-            names = {
-                f"{kind}_{i:05d}" for i in range(len(saved)) for kind in ("leaf", "sha")
-            }
-            if not set(on_disk) <= names:
-                raise CheckpointError(
-                    f"corrupt checkpoint {path}: {STATE}/ holds arrays the "
-                    "manifest does not list"
-                )
-            # An explicit target: a checkpoint written by several processes
-            # is otherwise refused by orbax ("topology mismatch"). What is on
-            # disk is what is read, so the checks below compare it with the
-            # manifest.
+            on_disk = dict(getattr(on_disk, "tree", on_disk))
+            # What is on disk is what is read (an explicit target: orbax
+            # refuses a multi-process checkpoint otherwise), so that the
+            # checks below compare it with the manifest.
             targets = {}
             for name, meta in on_disk.items():
                 s = shardings[int(name.rsplit("_", 1)[1])]
@@ -487,12 +501,8 @@ def _read_arrays(
                     if s is None
                     else jax.ShapeDtypeStruct(meta.shape, meta.dtype, sharding=s)
                 )
-            found = ckptr.restore(
-                path,
-                args=ocp.args.Composite(**{STATE: ocp.args.StandardRestore(targets)}),
-            )[STATE]
-    except CheckpointError:
-        raise
+            args = ocp.args.Composite(**{STATE: ocp.args.StandardRestore(targets)})
+            found = ckptr.restore(path, args=args)[STATE]
     except Exception as e:  # orbax/tensorstore raise many types
         raise CheckpointError(
             f"corrupt checkpoint {path}: orbax could not read the arrays: "
@@ -501,9 +511,9 @@ def _read_arrays(
     arrays, digests = [], []
     for i, e in enumerate(saved):
         arr, sha = found.get(f"leaf_{i:05d}"), found.get(f"sha_{i:05d}")
-        want = e["stored_shape"]
-        if arr is None and int(np.prod(want, dtype=np.int64)) == 0:
-            arr = np.zeros(want, e["stored_dtype"])
+        want = [e["stored_shape"], e["stored_dtype"]]
+        if arr is None and int(np.prod(want[0])) == 0:
+            arr = np.zeros(*want)
         elif arr is None or (sha is None and arr.size):
             raise CheckpointError(
                 f"corrupt checkpoint {path}: leaf {i} {e['path']} is missing "
@@ -511,12 +521,10 @@ def _read_arrays(
             )
         if shardings[i] is None:
             arr = np.asarray(arr)
-            sha = None if sha is None else np.asarray(sha)
-        if [list(arr.shape), str(arr.dtype)] != [want, e["stored_dtype"]]:
+        if [list(arr.shape), str(arr.dtype)] != want:
             raise CheckpointError(
                 f"corrupt checkpoint {path}: leaf {i} {e['path']} was read as "
-                f"{arr.dtype}{list(arr.shape)}, the manifest says "
-                f"{e['stored_dtype']}{want}"
+                f"{arr.dtype}{list(arr.shape)}, the manifest says {want[1]}{want[0]}"
             )
         arrays.append(arr)
         digests.append(sha)
@@ -524,69 +532,32 @@ def _read_arrays(
 
 
 def _first_altered_row(arr: Any, sha: Any) -> int | None:
-    """The first row whose bytes differ from its digest (-1: the 0-d leaf).
-
-    A host array is checked whole; a global array only in the rows this
-    process holds (of each, the first replica).
-    """
+    """The first altered row (-1: the whole leaf), of this process's rows."""
     if sha is None:  # an empty leaf
         return None
     if isinstance(arr, np.ndarray):
-        blocks = [(0, arr, np.asarray(sha))]
+        rows, block, sha = np.arange(len(arr) if arr.ndim else 0), arr, np.asarray(sha)
     else:
-        digest_of = {
-            shard.index[0].indices(sha.shape[0])[:2]: np.asarray(shard.data)
-            for shard in sha.addressable_shards
-        }
-        blocks = []
-        for shard in arr.addressable_shards:
-            if shard.replica_id == 0:
-                start, stop, _ = shard.index[0].indices(arr.shape[0])
-                blocks.append((start, np.asarray(shard.data), digest_of[(start, stop)]))
-    for start, block, digests in blocks:
-        got = _row_digests(block)
-        if got.shape != digests.shape:
-            return start if block.ndim else -1
-        if block.ndim == 0:
-            return None if np.array_equal(got, digests) else -1
-        bad = np.flatnonzero((got != digests).any(axis=1))
-        if bad.size:
-            return start + int(bad[0])
-    return None
+        rows, (block, sha) = local_rows((arr, sha))
+    got = _row_digests(block)
+    if got.shape != sha.shape or (block.ndim == 0 and (got != sha).any()):
+        return -1
+    bad = np.flatnonzero((got != sha).any(axis=-1))
+    return int(rows[bad[0]]) if bad.size and block.ndim else None
 
 
 def _place(arr: np.ndarray, sharding: Any) -> jax.Array:
     """A host array as a ``jax.Array`` laid out by ``sharding`` (or default)."""
-    if sharding is None:
-        return jax.device_put(arr)
-    if jax.process_count() == 1:
+    if sharding is None or jax.process_count() == 1:
         return jax.device_put(arr, sharding)
     return jax.make_array_from_callback(arr.shape, sharding, lambda i: arr[i])
 
 
-# --- checks -----------------------------------------------------------------
-
-
-def _check_config(path: pathlib.Path, manifest: Mapping[str, Any], config: Any):
-    description = fingerprint.describe_config(config)
-    wanted = fingerprint.fingerprint_of_description(description)
-    found = manifest.get("config_fingerprint")
-    if found == wanted:
-        return
-    diffs = fingerprint.config_differences(manifest.get("config"), description)
-    raise CheckpointError(
-        f"checkpoint {path} was written by a different configuration "
-        f"(fingerprint {str(found)[:12]}, this run {wanted[:12]}); differing "
-        f"fields: {'; '.join(diffs) or 'none recorded'}"
-    )
-
-
 def _check_structure(
     path: pathlib.Path, saved: list[dict[str, Any]], expected: list[dict[str, Any]]
-):
-    keys = ("path", "shape", "dtype")
+) -> None:
     for i, (s, e) in enumerate(zip(saved, expected, strict=False)):
-        if any(s[k] != e[k] for k in keys):
+        if any(s[k] != e[k] for k in ("path", "shape", "dtype")):
             raise CheckpointError(
                 f"checkpoint {path} does not match the expected pytree: leaf {i} "
                 f"is {s['path']} {s['dtype']}{s['shape']} in the checkpoint but "

@@ -30,9 +30,9 @@ from typing import Any, Generic, TypeVar
 import jax
 import jax.numpy as jnp
 
+from acerjax.experiment.checkpoint import CheckpointStore, check_config
 from acerjax.experiment.progress import ChunkProgress
 from acerjax.experiment.sharding import sync_processes
-from acerjax.experiment.store import CheckpointStore
 
 _log = logging.getLogger(__name__)
 
@@ -82,40 +82,32 @@ def run_chunks(
       chunk_fn: one chunk, already jitted: ``carry -> (carry, metrics)``. It
         must be deterministic given the carry (keys live in the carry) for a
         resumed run to equal an uninterrupted one.
-      init_fn: builds the initial carry (called only on a fresh start; on
-        resume it is only traced, by ``jax.eval_shape``, for the structure).
-      total_chunks: the run's length in chunks; a resumed run whose checkpoint
-        is already the last chunk returns at once.
+      init_fn: builds the initial carry (on resume only traced, by
+        ``jax.eval_shape``, for the structure).
+      total_chunks: the run's length in chunks.
       ckpt_dir: the checkpoint directory of this run.
       config: the run's configuration; a checkpoint written under another
-        configuration is refused (:class:`CheckpointError` naming the fields).
+        one is refused (:class:`CheckpointError` naming the fields).
       keep: how many of the newest checkpoints are kept.
       observe: ``observe(metrics)``, once per committed chunk (and on
-        resume): what ``on_chunk``, ``progress`` and ``stop_when`` are given
-        instead of the metrics, e.g. the few host copies they all need;
-        ``None`` gives them the metrics.
+        resume): what ``on_chunk``, ``progress`` and ``stop_when`` are given,
+        e.g. the few host copies they all need; ``None``: the metrics.
       on_chunk: ``on_chunk(c, carry, seen)`` after chunk ``c`` is committed,
         e.g. appending CSV rows.
-      on_rewind: ``on_rewind(n)`` once before anything is logged: forget what
-        was logged for chunks >= ``n`` (0 on a fresh start), e.g.
-        :meth:`CsvLogger.rewind`.
+      on_rewind: ``on_rewind(n)`` before anything is logged: forget what was
+        logged for chunks >= ``n``, e.g. :meth:`CsvLogger.rewind`.
       progress: a progress bar to drive, or ``None``.
       stop_when: ``stop_when(seen)`` after each committed chunk (and on
-        resume); ``True`` ends the run early, e.g. once every learner has
-        finished its episodes. It must depend on the metrics alone, so a
-        resumed run stops where an uninterrupted one would.
-      place: ``place(carry)`` lays out the fresh or the restored carry before
-        the first chunk, e.g. :func:`~acerjax.experiment.sharding.shard_learners`
-        (a restore lands on the default device, or on ``sharding``).
+        resume); ``True`` ends the run early. It must depend on the metrics
+        alone, so a resumed run stops where an uninterrupted one would.
+      place: ``place(carry)`` lays out the fresh or the restored carry, e.g.
+        :func:`~acerjax.experiment.sharding.shard_learners`.
       sharding: the layout of every leaf of the carry and the metrics, e.g.
-        ``learner_sharding(mesh)``: a checkpoint is restored straight into it.
-        With several processes (every one calls ``run_chunks`` alike) each
-        then reads only the shards it holds; without it each reads it all.
+        ``learner_sharding(mesh)``: a checkpoint is restored straight into it
+        (with several processes each reads only the shards it holds).
 
     Returns:
-      A :class:`RunResult`: the final carry, metrics and what ``observe``
-      made of them, where this process resumed from and how many chunks it
-      ran.
+      A :class:`RunResult`.
 
     Raises:
       ValueError: ``total_chunks`` or ``keep`` is not a positive int, or the
@@ -138,18 +130,20 @@ def run_chunks(
     for name, value in (("total_chunks", total_chunks), ("keep", keep)):
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
             raise ValueError(f"{name} must be an int >= 1, got {value!r}")
-    if observe is None:
-        observe = _same
+    observe = observe or (lambda metrics: metrics)
+
+    def committed(chunk, carry, metrics):
+        """Logs a committed chunk; whether the run stops after it."""
+        seen = observe(metrics)
+        if on_chunk is not None:
+            on_chunk(chunk, carry, seen)
+        return seen, stop_when is not None and stop_when(seen)
+
     # Opening the store removes what a killed save left behind.
     with CheckpointStore(ckpt_dir, keep=keep) as store:
         last = store.latest()
-
         if last is None:
-            carry, metrics, first = _strong(init_fn()), None, 0
-            if place is not None:
-                carry = place(carry)
-            if on_rewind is not None:
-                on_rewind(0)
+            carry, first = _strong(init_fn()), 0
         else:
             if last >= total_chunks:
                 raise ValueError(
@@ -157,28 +151,27 @@ def run_chunks(
                     f"the checkpoint of chunk {last}: a longer run's directory?"
                 )
             # Refuse a foreign checkpoint before tracing the learner for templates.
-            store.check_config(last, config)
-            # Structure only: tracing init_fn/chunk_fn costs no device work. The
-            # weak-type flags are dropped as _strong drops them from a real carry.
+            check_config(store.path(last), config)
+            # Structure only (no device work), weak types dropped as _strong does.
             carry_like = jax.tree.map(
                 lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype),
                 jax.eval_shape(init_fn),
             )
-            _, metrics_like = jax.eval_shape(chunk_fn, carry_like)
-            like = {"carry": carry_like, "metrics": metrics_like}
+            like = {
+                "carry": carry_like,
+                "metrics": jax.eval_shape(chunk_fn, carry_like)[1],
+            }
             saved = store.restore(last, like, config=config, sharding=sharding)
-            _log.info(
-                "resuming from the checkpoint of chunk %d in %s", last, store.directory
-            )
+            _log.info("resuming from chunk %d in %s", last, store.directory)
             carry, metrics, first = saved["carry"], saved["metrics"], last + 1
-            if place is not None:
-                carry = place(carry)
-            if on_rewind is not None:
-                on_rewind(last)
-            seen = observe(metrics)
-            if on_chunk is not None:
-                on_chunk(last, carry, seen)
-            if stop_when is not None and stop_when(seen):
+        if place is not None:
+            carry = place(carry)
+        if on_rewind is not None:
+            on_rewind(0 if last is None else last)
+        if last is not None:
+            # The checkpoint holds chunk ``last``'s metrics: log it again.
+            seen, stop = committed(last, carry, metrics)
+            if stop:
                 return RunResult(carry, metrics, seen, last, 0)
 
         # With several processes: the chunk's first collective gives a late
@@ -194,21 +187,15 @@ def run_chunks(
                 carry = _strong(carry)
                 store.save(chunk, {"carry": carry, "metrics": metrics}, config=config)
                 chunks_run += 1
-                seen = observe(metrics)
-                if on_chunk is not None:
-                    on_chunk(chunk, carry, seen)
+                seen, stop = committed(chunk, carry, metrics)
                 if progress is not None:
                     progress.update(seen)
-                if stop_when is not None and stop_when(seen):
+                if stop:
                     break
         finally:
             if progress is not None:
                 progress.close()
         return RunResult(carry, metrics, seen, last, chunks_run)
-
-
-def _same(metrics: Metrics) -> Metrics:
-    return metrics
 
 
 def _strong(tree: Carry) -> Carry:

@@ -10,12 +10,11 @@ from acerjax.experiment import (
     fingerprint,
     progress,
     runner,
-    store,
 )
 
 
 @pytest.mark.parametrize(
-    "module", [checkpoint, csvlog, fingerprint, progress, runner, store]
+    "module", [checkpoint, csvlog, fingerprint, progress, runner]
 )
 def test_docstring_examples(module):
     result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)

@@ -41,7 +41,7 @@ import numpy as np  # noqa: E402
 import orbax.checkpoint as ocp  # noqa: E402
 
 from acerjax.experiment import csvlog, runner  # noqa: E402
-from acerjax.experiment import store as store_module  # noqa: E402
+from acerjax.experiment import checkpoint as ckpt_module  # noqa: E402
 
 N_LEARNERS = 3
 BUFFER = 5  # ring-buffer capacity; 4 steps per chunk make it wrap around
@@ -140,7 +140,7 @@ def main(argv: list[str] | None = None) -> None:
 
     # Kill points in a save. The library is patched from here so that it
     # carries no test hooks: the attributes are looked up at call time.
-    store_save = store_module.CheckpointStore.save
+    store_save = ckpt_module.CheckpointStore.save
     finalize = ocp.CompositeCheckpointHandler.finalize
 
     def save_then_maybe_die(self, chunk, state, *, config):
@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> None:
             _die()  # every item written, the commit not done
         return finalize(self, directory)
 
-    store_module.CheckpointStore.save = save_then_maybe_die
+    ckpt_module.CheckpointStore.save = save_then_maybe_die
     if args.die_during_save is not None:
         ocp.CompositeCheckpointHandler.finalize = maybe_die_then_finalize
 
