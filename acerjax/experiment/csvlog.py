@@ -67,28 +67,16 @@ class CsvLogger:
     def rewind(self, next_chunk: int) -> None:
         """Drops every row of chunks >= ``next_chunk`` (and any torn last line).
 
-        Creates the file with its header if it does not exist. The rewrite is
-        atomic (a temporary file renamed over the old one).
-
-        Args:
-          next_chunk: the first chunk that will be logged again; 0 empties the
-            log down to its header.
+        Creates the file with its header if it does not exist; the rewrite is
+        atomic. ``next_chunk``: the first chunk that will be logged again.
 
         Raises:
           ValueError: the existing file has a different header.
         """
-        kept = [r for r in self._read_rows() if int(r[0]) < next_chunk]
-        buf = io.StringIO()
-        writer = csv.writer(buf, lineterminator="\n")
-        writer.writerow(self.header)
-        writer.writerows(kept)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
-        with open(tmp, "w", newline="") as f:
-            f.write(buf.getvalue())
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, self.path)
+        rows = _read_table(self.path, self.header)[1] if self.path.exists() else []
+        _write_atomic(
+            self.path, self.header, [r for r in rows if int(r[0]) < next_chunk]
+        )
         self._checked = True
 
     def append(self, chunk: int, rows: Sequence[Mapping[str, Any]]) -> None:
@@ -104,18 +92,14 @@ class CsvLogger:
             the existing file has a different header.
         """
         lines = [[str(int(chunk)), *self._format_row(row)] for row in rows]
-        if not self._checked:
-            self._read_rows()  # checks the header of an existing file
-            self._checked = True
-        new_file = not self.path.exists() or self.path.stat().st_size == 0
-        buf = io.StringIO()
-        writer = csv.writer(buf, lineterminator="\n")
-        if new_file:
-            writer.writerow(self.header)
-        writer.writerows(lines)
+        exists = self.path.exists() and self.path.stat().st_size > 0
+        if exists and not self._checked:
+            _read_table(self.path, self.header)  # checks the header
+        self._checked = True
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with open(self.path, "a", newline="") as f:
-            f.write(buf.getvalue())
+            writer = csv.writer(f, lineterminator="\n")
+            writer.writerows(lines if exists else [self.header, *lines])
             f.flush()
             os.fsync(f.fileno())
 
@@ -125,25 +109,6 @@ class CsvLogger:
             extra = [k for k in row if k not in self.columns]
             raise ValueError(f"row has missing columns {missing}, extra {extra}")
         return [_format_value(row[c], c) for c in self.columns]
-
-    def _read_rows(self) -> list[list[str]]:
-        """Reads the data rows, checking the header and dropping a torn line."""
-        if not self.path.exists():
-            return []
-        text = self.path.read_text()
-        if not text:
-            return []
-        if not text.endswith("\n"):
-            # A kill during append leaves a line without its newline: drop it.
-            text = text[: text.rfind("\n") + 1]
-        records = list(csv.reader(io.StringIO(text)))
-        if not records:
-            return []
-        if tuple(records[0]) != self.header:
-            raise ValueError(
-                f"{self.path} has columns {records[0]}, expected {list(self.header)}"
-            )
-        return [r for r in records[1:] if len(r) == len(self.header)]
 
 
 def merge_logs(
@@ -188,37 +153,48 @@ def merge_logs(
     """
     if not paths:
         raise ValueError("merge_logs needs at least one file")
-    header, rows = None, []
-    for path in paths:
-        text = pathlib.Path(path).read_text()
-        text = text[: text.rfind("\n") + 1]
-        records = list(csv.reader(io.StringIO(text)))
-        if not records:
-            raise ValueError(f"{path} has no header")
-        if header is None:
-            header = tuple(records[0])
-        elif tuple(records[0]) != header:
-            raise ValueError(f"{path} has columns {records[0]}, expected {header}")
-        rows.extend(r for r in records[1:] if len(r) == len(header))
+    header, rows = _read_table(paths[0])
+    for path in paths[1:]:
+        rows += _read_table(path, header)[1]
     unknown = [c for c in (CHUNK, *sort_by, *drop) if c not in header]
     if unknown:
         raise ValueError(f"columns {unknown} are not in {list(header)}")
     keys = [header.index(c) for c in (CHUNK, *sort_by)]
     rows.sort(key=lambda r: [int(r[i]) for i in keys])
     kept = [i for i, c in enumerate(header) if c not in drop]
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow([header[i] for i in kept])
-    writer.writerows([r[i] for i in kept] for r in rows)
     out = pathlib.Path(out_path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    _write_atomic(out, [header[i] for i in kept], [[r[i] for i in kept] for r in rows])
+    return out
+
+
+def _read_table(
+    path: str | os.PathLike, header: Sequence[str] | None = None
+) -> tuple[tuple[str, ...], list[list[str]]]:
+    """A log's header and rows, without a torn last line (a kill during append).
+
+    Raises:
+      ValueError: the file has not ``header`` (or, if ``None``, no header).
+    """
+    text = pathlib.Path(path).read_text()
+    records = list(csv.reader(io.StringIO(text[: text.rfind("\n") + 1])))
+    if not records:  # empty, or a torn header
+        if header is None:
+            raise ValueError(f"{path} has no header")
+        return tuple(header), []
+    if header is not None and tuple(records[0]) != tuple(header):
+        raise ValueError(f"{path} has columns {records[0]}, expected {list(header)}")
+    return tuple(records[0]), [r for r in records[1:] if len(r) == len(records[0])]
+
+
+def _write_atomic(path: pathlib.Path, header: Sequence[str], rows: list) -> None:
+    """Writes a CSV file by renaming a complete temporary file over it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     with open(tmp, "w", newline="") as f:
-        f.write(buf.getvalue())
+        csv.writer(f, lineterminator="\n").writerows([header, *rows])
         f.flush()
         os.fsync(f.fileno())
-    os.replace(tmp, out)
-    return out
+    os.replace(tmp, path)
 
 
 def _format_value(value: Any, column: str) -> str:

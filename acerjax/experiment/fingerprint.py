@@ -1,9 +1,8 @@
 """Canonical descriptions and fingerprints of run configurations.
 
-A checkpoint records the configuration of the run that wrote it, so that a
-resumed run with a different configuration is refused instead of silently
-continuing someone else's learner. The description is plain JSON (so it can sit
-in the checkpoint manifest and a mismatch can name the differing fields); the
+A checkpoint records the configuration that wrote it, so that a resumed run
+with another one is refused instead of continuing someone else's learner. The
+description is plain JSON (a mismatch can name the differing fields); the
 fingerprint is the sha256 of its canonical JSON text.
 """
 
@@ -29,19 +28,11 @@ _MISSING = "<missing>"
 def describe_config(config: Any) -> Json:
     """Turns a configuration into canonical, JSON-serialisable data.
 
-    Dataclasses (``flax.struct`` ones included) and NamedTuples become dicts
-    with a ``"__type__"`` entry (so two config classes with the same fields
-    still differ); arrays become ``{"__array__": dtype, "shape": ..., "values":
-    ...}``; classes and functions become their qualified names. Anything else
-    (an object whose ``repr`` may hold a memory address) is refused, because a
-    fingerprint must be the same in every process.
-
-    Args:
-      config: a frozen dataclass, NamedTuple, mapping, sequence, array, scalar,
-        string or ``None``, nested arbitrarily.
-
-    Returns:
-      A tree of dicts, lists, strings, numbers, booleans and ``None``.
+    Dataclasses (``flax.struct`` ones too) and NamedTuples become dicts with
+    a ``"__type__"`` entry (two classes with the same fields differ); arrays
+    ``{"__array__": dtype, "shape": ..., "values": ...}``; classes, functions
+    and enums their qualified names. Anything else (whose ``repr`` may hold a
+    memory address) is refused: a fingerprint must be equal in every process.
 
     Raises:
       TypeError: naming the path of a value that has no canonical description.
@@ -59,14 +50,7 @@ def describe_config(config: Any) -> Json:
 
 
 def config_fingerprint(config: Any) -> str:
-    """Returns the sha256 hex digest of a configuration's canonical description.
-
-    Args:
-      config: anything :func:`describe_config` accepts.
-
-    Returns:
-      A 64-character lowercase hex string, equal across processes and machines
-      for equal configurations.
+    """The sha256 hex digest of :func:`describe_config`'s canonical JSON text.
 
     Example:
       >>> config_fingerprint({"gamma": 0.99}) == config_fingerprint({"gamma": 0.99})
@@ -74,38 +58,16 @@ def config_fingerprint(config: Any) -> str:
       >>> config_fingerprint({"gamma": 0.99}) == config_fingerprint({"gamma": 0.9})
       False
     """
-    return fingerprint_of_description(describe_config(config))
-
-
-def fingerprint_of_description(description: Json) -> str:
-    """Returns the sha256 hex digest of an already canonical description.
-
-    Args:
-      description: the output of :func:`describe_config`.
-
-    Returns:
-      A 64-character lowercase hex string.
-
-    Example:
-      >>> d = describe_config([1, 2])
-      >>> fingerprint_of_description(d) == config_fingerprint([1, 2])
-      True
-    """
-    text = json.dumps(description, sort_keys=True, separators=(",", ":"))
+    text = json.dumps(describe_config(config), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
 
 
 def config_differences(old: Json, new: Json, *, limit: int = 5) -> list[str]:
     """Lists the fields on which two configuration descriptions differ.
 
-    Args:
-      old: a description (e.g. the one stored in a checkpoint).
-      new: another description (e.g. the current run's).
-      limit: at most this many differences are listed; a last line counts the
-        rest.
-
     Returns:
-      Lines ``"path: old -> new"``, in sorted path order; empty when equal.
+      Lines ``"path: old -> new"`` in path order, at most ``limit`` and a line
+      counting the rest; empty when equal.
 
     Example:
       >>> config_differences({"lr": 0.1, "n": 2}, {"lr": 0.2, "n": 2})
@@ -143,29 +105,19 @@ def _describe(x: Any, path: str) -> Json:
         }
     if dataclasses.is_dataclass(x) and not isinstance(x, type):
         fields = {f.name: getattr(x, f.name) for f in dataclasses.fields(x)}
-        return _describe_fields(type(x), fields, path)
+        return _describe({"__type__": _qualname(type(x))} | fields, path)
     if isinstance(x, tuple) and hasattr(x, "_fields"):  # NamedTuple
-        return _describe_fields(type(x), x._asdict(), path)
+        return _describe({"__type__": _qualname(type(x))} | x._asdict(), path)
     if isinstance(x, Mapping):
-        out = {}
-        for k, v in x.items():
-            if not isinstance(k, str | int):
-                raise TypeError(f"describe_config: key {k!r} at {path} is not a str")
-            out[str(k)] = _describe(v, f"{path}.{k}")
-        return out
+        if not all(isinstance(k, str | int) for k in x):
+            raise TypeError(f"describe_config: a key at {path} is not a str")
+        return {str(k): _describe(v, f"{path}.{k}") for k, v in x.items()}
     if isinstance(x, list | tuple):
         return [_describe(v, f"{path}[{i}]") for i, v in enumerate(x)]
     raise TypeError(
         f"describe_config: {path} is a {type(x).__qualname__}, which has no "
         "canonical description (use dataclasses, tuples, dicts, arrays, scalars)"
     )
-
-
-def _describe_fields(cls: type, fields: Mapping[str, Any], path: str) -> Json:
-    out = {"__type__": _qualname(cls)}
-    for name, value in fields.items():
-        out[name] = _describe(value, f"{path}.{name}")
-    return out
 
 
 def _qualname(obj: Any) -> str:

@@ -1,12 +1,10 @@
 """Progress of a chunked run: a tqdm bar on a terminal, a line per chunk in a log.
 
-The bar counts environment steps (so tqdm's rate reads "step/s"), advances once
-per finished chunk, and shows what ``stats_fn`` extracts from the chunk's
-metrics (e.g. the mean return) as its postfix. Where stderr is no terminal (a
-log file, a remote job), each chunk instead writes one line: chunk, the same
-statistics, elapsed time and an estimate of the time left. It lives outside
-``jit``; the runner calls it between chunks, when the carry is on the host
-anyway.
+The bar counts environment steps (tqdm's rate reads "step/s"), advances once
+per finished chunk and shows what ``stats_fn`` extracts from the chunk's
+metrics as its postfix. Where stderr is no terminal (a log file, a remote
+job), each chunk writes one line instead: the chunk, the same statistics,
+elapsed time and an estimate of the time left.
 """
 
 from __future__ import annotations
@@ -63,9 +61,8 @@ class ChunkProgress:
             ``None``: chunks done / total chunks.
           totals: ``{name: total}`` of statistics the lines show as
             ``value/total`` (e.g. ``{"episodes": 30}``).
-          enabled: ``True`` always draws the bar, ``False`` shows nothing,
-            ``None`` draws the bar when ``file`` is a terminal and writes a
-            line per chunk when it is not.
+          enabled: ``True`` draws the bar, ``False`` shows nothing, ``None``
+            draws it on a terminal and writes a line per chunk elsewhere.
           desc: the bar's (and the lines') label.
           file: where to draw; ``None`` is stderr.
 
@@ -91,15 +88,10 @@ class ChunkProgress:
         self._marks: list[tuple[float, float]] = []
 
     def start(self, *, first_chunk: int, total_chunks: int) -> None:
-        """Starts the progress, already past the chunks a resumed run skips.
-
-        Args:
-          first_chunk: the first chunk this process will run.
-          total_chunks: the run's total number of chunks.
-        """
+        """Starts the progress, already past the chunks a resumed run skips."""
         self.close()
-        file = sys.stderr if self.file is None else self.file
-        tty = bool(getattr(file, "isatty", lambda: False)())
+        self._file = sys.stderr if self.file is None else self.file
+        tty = bool(getattr(self._file, "isatty", lambda: False)())
         self._lines = self.enabled is None and not tty
         self._chunk, self._total = first_chunk, total_chunks
         self._marks = [(time.monotonic(), first_chunk / total_chunks)]
@@ -109,7 +101,7 @@ class ChunkProgress:
             unit="step",
             unit_scale=True,
             desc=self.desc,
-            file=file,
+            file=self._file,
             disable=not (self.enabled or (self.enabled is None and tty)),
             mininterval=0.0,  # chunks are minutes apart: draw every update
             dynamic_ncols=True,
@@ -121,12 +113,7 @@ class ChunkProgress:
         return self._bar is not None and (self._lines or not self._bar.disable)
 
     def update(self, metrics: Any) -> None:
-        """Advances by one chunk and shows the chunk's statistics.
-
-        Args:
-          metrics: the finished chunk's metrics, passed to ``stats_fn`` (and
-            ``fraction_fn``).
-        """
+        """Advances by one chunk and shows the statistics of its ``metrics``."""
         if self._bar is None:
             raise RuntimeError("ChunkProgress.update called before start")
         self._chunk += 1
@@ -135,43 +122,38 @@ class ChunkProgress:
             # Only when shown: stats_fn may pull device arrays to the host.
             stats = {k: float(np.asarray(v)) for k, v in self.stats_fn(metrics).items()}
         if self._lines:
-            self._write_line(metrics, stats)
-        elif stats:
-            self._bar.set_postfix(
-                {k: f"{v:.4g}" for k, v in stats.items()}, refresh=False
+            shown = "".join(
+                f", {k} {v:.4g}"
+                + (f"/{self.totals[k]:.4g}" if k in self.totals else "")
+                for k, v in stats.items()
             )
+            print(
+                f"{self.desc}: chunk {self._chunk}/{self._total}{shown}, "
+                f"{self._times(metrics)}",
+                file=self._file,
+                flush=True,
+            )
+        elif stats:
+            postfix = {k: f"{v:.4g}" for k, v in stats.items()}
+            self._bar.set_postfix(postfix, refresh=False)
         self._bar.update(self.env_steps_per_chunk)
 
-    def _write_line(self, metrics: Any, stats: Mapping[str, float]) -> None:
+    def _times(self, metrics: Any) -> str:
+        """``elapsed m:ss, ETA m:ss`` after this chunk."""
         now = time.monotonic()
         if self.fraction_fn is None:
             done = self._chunk / self._total
         else:
-            done = float(self.fraction_fn(metrics))
-        done = min(max(done, 0.0), 1.0)
+            done = min(max(float(self.fraction_fn(metrics)), 0.0), 1.0)
         if len(self._marks) == 1:
             self._marks.append((now, done))
-        (t0, f0), (t1, f1) = self._marks
-        elapsed = now - t0
+        # The rate since the first update, else since the start.
+        t, f = self._marks[1] if done > self._marks[1][1] else self._marks[0]
         if done >= 1.0:
             eta = "done"
-        elif done > f1 and now > t1:
-            eta = _clock((now - t1) / (done - f1) * (1.0 - done))
-        elif done > f0:
-            eta = _clock(elapsed / (done - f0) * (1.0 - done))
         else:
-            eta = "?"
-        shown = "".join(
-            f", {k} {v:.4g}" + (f"/{self.totals[k]:.4g}" if k in self.totals else "")
-            for k, v in stats.items()
-        )
-        file = sys.stderr if self.file is None else self.file
-        print(
-            f"{self.desc}: chunk {self._chunk}/{self._total}{shown}, "
-            f"elapsed {_clock(elapsed)}, ETA {eta}",
-            file=file,
-            flush=True,
-        )
+            eta = _clock((now - t) / (done - f) * (1.0 - done)) if done > f else "?"
+        return f"elapsed {_clock(now - self._marks[0][0])}, ETA {eta}"
 
     def close(self) -> None:
         """Closes the bar (a no-op when it is not open)."""

@@ -1,22 +1,14 @@
 """Spread the learner axis of a sweep over every device with JAX's own sharding.
 
 A sweep's carry, hparams and metrics all have the learner axis ``[B]``
-outermost (``jax.vmap`` over seeds × settings). Sharding that axis over a 1-D
-:class:`~jax.sharding.Mesh` named ``"learners"`` lets the same jitted
-``vmap`` run with ``B / D`` learners on each of ``D`` devices: learners are
-independent, so XLA partitions the program without any communication.
-
-``B`` need not divide ``D``: :func:`pad_learners` repeats the last learner up
-to a multiple of ``D`` (a copy of a valid learner computes valid numbers, so
-padding never NaNs) and :func:`unpad` drops the copies from the results.
-
-Several processes (hosts): :func:`maybe_initialize_distributed` calls
-``jax.distributed.initialize()`` when the launcher set the standard variables,
-after which ``jax.devices()`` (hence :func:`learner_mesh`) spans every process.
-:func:`shard_learners` then builds global arrays of which each process holds
-its own rows; :func:`local_rows` reads those rows back, :func:`gather` brings a
-small per-learner array to every host, and :func:`sync_processes` is a
-barrier. See ``docs/scaling.md``.
+outermost. Sharded over a 1-D mesh named ``"learners"``, the same jitted
+``vmap`` runs ``B / D`` learners on each of ``D`` devices without any
+communication (learners are independent). :func:`pad_learners` repeats the
+last learner up to a multiple of ``D`` and :func:`unpad` drops the copies.
+With several processes (:func:`maybe_initialize_distributed`) the mesh spans
+every process, :func:`shard_learners` builds global arrays, :func:`local_rows`
+reads a process's own rows, :func:`gather` brings small arrays to every host
+and :func:`sync_processes` is a barrier (``docs/scaling.md``).
 """
 
 from __future__ import annotations
@@ -37,14 +29,7 @@ PyTree = TypeVar("PyTree")
 
 
 def learner_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
-    """A 1-D mesh with axis ``"learners"`` over ``devices``.
-
-    Args:
-      devices: the devices to spread learners over (default ``jax.devices()``:
-        every device of every process).
-
-    Returns:
-      A :class:`~jax.sharding.Mesh` of shape ``(len(devices),)``.
+    """A 1-D mesh with axis ``"learners"`` over ``devices`` (default: all).
 
     Example:
       >>> mesh = learner_mesh()
@@ -58,13 +43,7 @@ def learner_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
 
 
 def learner_sharding(mesh: Mesh) -> NamedSharding:
-    """The sharding of an array whose leading axis is the learner axis.
-
-    Args:
-      mesh: a mesh from :func:`learner_mesh`.
-
-    Returns:
-      ``NamedSharding(mesh, P("learners"))`` (trailing axes replicated).
+    """``NamedSharding(mesh, P("learners"))``: learners split, the rest not.
 
     Example:
       >>> learner_sharding(learner_mesh()).spec == PartitionSpec("learners")
@@ -73,22 +52,8 @@ def learner_sharding(mesh: Mesh) -> NamedSharding:
     return NamedSharding(mesh, PartitionSpec(LEARNER_AXIS))
 
 
-def num_learners(tree: Any) -> int:
-    """The common leading (learner) dimension of every leaf of ``tree``.
-
-    Args:
-      tree: a pytree of arrays batched over learners.
-
-    Returns:
-      ``B``.
-
-    Raises:
-      ValueError: the tree has no leaves, a 0-d leaf, or leaves that disagree.
-
-    Example:
-      >>> num_learners({"w": np.zeros((6, 3)), "t": np.zeros(6)})
-      6
-    """
+def _num_learners(tree: Any) -> int:
+    """The common leading (learner) dimension of every leaf of ``tree``."""
     sizes = {np.shape(x)[0] if np.ndim(x) else None for x in jax.tree.leaves(tree)}
     if not sizes or None in sizes or len(sizes) != 1:
         raise ValueError(f"leaves need one common leading axis, found {sizes}")
@@ -98,12 +63,8 @@ def num_learners(tree: Any) -> int:
 def pad_learners(tree: PyTree, multiple: int) -> tuple[PyTree, int]:
     """Pads the learner axis to a multiple of ``multiple`` with the last learner.
 
-    The padding copies learner ``B - 1`` (keys included), so a padded learner
-    computes exactly what a real one does: valid numbers, no NaN, no fault.
-
-    Args:
-      tree: a pytree with leading learner axis ``[B]`` (typed PRNG keys work).
-      multiple: e.g. the device count.
+    A copy of learner ``B - 1`` (keys included) computes what a real one
+    does: valid numbers, no NaN, no fault.
 
     Returns:
       ``(padded, B)``: the tree with ``ceil(B / multiple) * multiple``
@@ -116,7 +77,7 @@ def pad_learners(tree: PyTree, multiple: int) -> tuple[PyTree, int]:
     """
     if not isinstance(multiple, int) or multiple < 1:
         raise ValueError(f"multiple must be an int >= 1, got {multiple!r}")
-    real = num_learners(tree)
+    real = _num_learners(tree)
     pad = -real % multiple
     if pad == 0:
         return tree, real
@@ -125,14 +86,7 @@ def pad_learners(tree: PyTree, multiple: int) -> tuple[PyTree, int]:
 
 
 def unpad(tree: PyTree, num_real: int) -> PyTree:
-    """Drops the padded learners: keeps the first ``num_real`` along axis 0.
-
-    Args:
-      tree: a padded pytree (arrays or NumPy arrays), e.g. metrics.
-      num_real: the count :func:`pad_learners` returned.
-
-    Returns:
-      The tree restricted to the real learners.
+    """Keeps the first ``num_real`` learners (:func:`pad_learners`' count).
 
     Example:
       >>> unpad({"x": np.arange(8)}, 5)["x"].tolist()
@@ -144,17 +98,9 @@ def unpad(tree: PyTree, num_real: int) -> PyTree:
 def shard_learners(tree: PyTree, mesh: Mesh) -> PyTree:
     """Places every leaf with its leading axis split over the mesh's devices.
 
-    Arrays already laid out that way are returned as they are (no copy), so
-    it is cheap to call on every carry, e.g. after a checkpoint restore.
-
-    Args:
-      tree: a pytree whose leaves' leading dimension is a multiple of
-        ``mesh.size`` (see :func:`pad_learners`); typed PRNG keys work.
-      mesh: a mesh from :func:`learner_mesh`.
-
-    Returns:
-      The tree, every leaf a ``jax.Array`` with
-      ``NamedSharding(mesh, P("learners"))``.
+    Every leading dimension must be a multiple of ``mesh.size`` (see
+    :func:`pad_learners`). Arrays already laid out so are not copied, so it is
+    cheap on every carry, e.g. after a checkpoint restore.
 
     Example:
       >>> x = shard_learners(np.arange(4.0), learner_mesh())
@@ -162,7 +108,7 @@ def shard_learners(tree: PyTree, mesh: Mesh) -> PyTree:
       True
     """
     sharding = learner_sharding(mesh)
-    size = num_learners(tree)
+    size = _num_learners(tree)
     if size % mesh.size:
         raise ValueError(
             f"{size} learners do not split over {mesh.size} devices; pad first"
@@ -192,17 +138,12 @@ def _global_array(x: Any, sharding: NamedSharding) -> jax.Array:
 def local_rows(tree: Any) -> tuple[np.ndarray, Any]:
     """The learner rows this process holds, as host arrays.
 
-    Every leaf must be split along its leading axis only (as
-    :func:`shard_learners` lays it out), the same way for every leaf. Rows held
-    by several of this process's devices are read once.
-
-    Args:
-      tree: a pytree of ``jax.Array`` s with leading learner axis ``[B]``.
+    Every leaf must be split along its leading axis only, the same way (as
+    :func:`shard_learners` lays it out); rows on several devices are read once.
 
     Returns:
       ``(rows, local)``: the sorted global indices of this process's rows, and
-      the tree with every leaf restricted to those rows (NumPy; typed keys as
-      their key data). With one process, ``rows`` is ``arange(B)``.
+      the tree restricted to them (NumPy; typed keys as their key data).
 
     Example:
       >>> rows, local = local_rows(shard_learners(np.arange(4.0), learner_mesh()))
@@ -249,17 +190,10 @@ _barriers = iter(range(1 << 62))  # same sequence on every process (SPMD)
 def align_processes() -> None:
     """Waits, on the coordination service, until every process is here.
 
-    Called before each cross-process collective of this module. The CPU
-    collectives (Gloo) give a late peer only 30 s, at the first collective
-    and at each one after, and processes drift further apart than that
-    when one compiles or writes a checkpoint on a loaded machine (seen with
-    four test workers on two cores: ``GetKeyValue() timed out``). This
-    barrier waits up to :data:`ALIGN_TIMEOUT_S` instead, so the collective
-    starts with every process present. A no-op with one process.
-
-    It uses the distributed client of ``jax.distributed.initialize``
-    (``jax._src.distributed.global_state.client``: not public, but what
-    orbax's own multi-host barriers call).
+    Called before each cross-process collective: Gloo (CPU) gives a late peer
+    only 30 s, and processes that compile or checkpoint on a loaded machine
+    drift further apart. It uses ``jax._src.distributed.global_state.client``
+    (not public, but what orbax's multi-host barriers call).
     """
     if jax.process_count() == 1:
         return
@@ -271,16 +205,10 @@ def align_processes() -> None:
 
 
 def gather(tree: PyTree) -> PyTree:
-    """Every host gets the whole of each (global) array: NumPy copies.
+    """Every host gets the whole of each (global) array, as NumPy.
 
-    Meant for small per-learner arrays (episode counts, flags): it moves every
-    byte to every host. With one process it is ``jax.device_get``.
-
-    Args:
-      tree: a pytree of ``jax.Array`` s (global or not) or NumPy arrays.
-
-    Returns:
-      The tree with NumPy leaves of the same shapes.
+    For small per-learner arrays (episode counts, flags): every byte goes to
+    every host. With one process it is ``jax.device_get``.
 
     Example:
       >>> gather({"n": shard_learners(np.arange(4), learner_mesh())})["n"].tolist()
@@ -295,12 +223,8 @@ def gather(tree: PyTree) -> PyTree:
 def sync_processes(name: str) -> None:
     """A barrier: returns once every process called it with ``name``.
 
-    A no-op with one process. It is ``multihost_utils.sync_global_devices``: a
-    tiny all-reduce over every device, which also checks that every process
-    reached the *same* barrier.
-
-    Args:
-      name: the same string on every process.
+    ``multihost_utils.sync_global_devices`` (which also checks that all
+    reached the *same* barrier); a no-op with one process.
 
     Example:
       >>> sync_processes("after_setup")  # one process: returns at once
@@ -332,14 +256,10 @@ _CLUSTER_SIZE_VARS = ("SLURM_NTASKS", "OMPI_COMM_WORLD_SIZE", "PMI_SIZE")
 def maybe_initialize_distributed(environ: Mapping[str, str] | None = None) -> bool:
     """Calls ``jax.distributed.initialize()`` when launched as one of several.
 
-    Call it first thing in a script, before any JAX computation. It initializes
-    when ``JAX_COORDINATOR_ADDRESS`` is set (then ``JAX_NUM_PROCESSES`` and
-    ``JAX_PROCESS_ID`` are passed on), or when a cluster launcher JAX detects
-    (Slurm, Open MPI, MPICH) reports more than one task; otherwise it does
-    nothing, so a single-host run needs no flag.
-
-    Args:
-      environ: the environment to read (default ``os.environ``).
+    Call it first thing, before any JAX computation. It initializes when
+    ``JAX_COORDINATOR_ADDRESS`` is set (passing on ``JAX_NUM_PROCESSES`` and
+    ``JAX_PROCESS_ID``), or when Slurm, Open MPI or MPICH report more than one
+    task; otherwise it does nothing. ``environ``: default ``os.environ``.
 
     Returns:
       Whether ``jax.distributed.initialize`` was called.
@@ -366,19 +286,3 @@ def maybe_initialize_distributed(environ: Mapping[str, str] | None = None) -> bo
         jax.distributed.initialize()  # JAX reads the launcher's variables
         return True
     return False
-
-
-__all__ = [
-    "LEARNER_AXIS",
-    "gather",
-    "is_primary",
-    "learner_mesh",
-    "learner_sharding",
-    "local_rows",
-    "maybe_initialize_distributed",
-    "num_learners",
-    "pad_learners",
-    "shard_learners",
-    "sync_processes",
-    "unpad",
-]
