@@ -2,36 +2,19 @@
 
 Fixed point and every constant step-size, ``seeds`` runs each, are one batch
 of learners (``acerjax.acer.hparam_grid``) advanced together by one jitted
-``vmap``ped chunk of environment steps. After each chunk the whole carry is
-checkpointed (:func:`~acerjax.experiment.runner.run_chunks`) and the episodes
-the chunk finished are appended to ``curves.csv``; rerunning the same command
-resumes. The run ends when every learner has finished ``episodes`` episodes
-(octopus) or after ``env_steps`` steps (half-cheetah).
+``vmap``ped chunk of environment steps, sharded over every device (padded
+with copies of the last learner, dropped from every output;
+``docs/scaling.md``). Seed ``k`` of every setting starts from the same key
+(common random numbers). After each chunk the carry is checkpointed and the
+episodes the chunk finished go to ``{name}_curves.csv`` (with several
+processes, each logs its own learners to ``{name}_curves.p{k}.csv``, merged
+at the end); rerunning the same command resumes. The run ends when every
+learner has finished ``episodes`` episodes, or after ``env_steps`` steps.
 
-Seed ``k`` of every setting starts from the same key, so settings differ only
-in their step-size rule (common random numbers), and different seeds differ.
-
-The learner axis is sharded over every device (:mod:`acerjax.experiment.sharding`):
-the batch is padded to a multiple of the device count with copies of the last
-learner, which are dropped from the CSV, the progress bar, the stop condition
-and the summary. Learners are independent, so the results do not depend on
-the device count (``tests/experiment/test_sharding.py``).
-
-With several processes (``jax.distributed``, see ``docs/scaling.md``) every
-process runs ``run_sweep`` alike: the carry is one global array sharded over
-every process's devices, each process checkpoints its own shards and logs the
-episodes of its own learners to ``{name}_curves.p{k}.csv``, the progress bar
-and the stop condition see per-learner counts all-gathered from every process,
-and at the end process 0 merges the per-process logs into ``{name}_curves.csv``
-(:func:`merge_process_curves`) and writes the figures and the summary
-(``tests/experiment/test_multiprocess.py``).
-
-:func:`run_sweep` is four named steps: :func:`build_batch` (the grid of
-learners, padded and sharded), :func:`compile_programs` (the jitted init and
-chunk, and :class:`ChunkView`, what the host reads of a chunk), then
-:func:`~acerjax.experiment.runner.run_chunks` (restore or init, run a chunk,
-checkpoint it, :func:`log_chunk`, progress, :func:`should_stop`) and
-:func:`finish` (merged CSV, figures titled by :func:`figure_title`, summary).
+:func:`run_sweep` is named steps: :func:`build_batch`,
+:func:`compile_programs`, then :func:`~acerjax.experiment.runner.run_chunks`
+(restore or init, run a chunk, checkpoint, :func:`log_chunk`, progress,
+:func:`should_stop`) and :func:`finish` (merged CSV, figures, summary).
 """
 
 from __future__ import annotations
@@ -40,6 +23,7 @@ import dataclasses
 import json
 import math
 import pathlib
+import re
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -163,46 +147,33 @@ class SweepResult:
     learners: list[int] = dataclasses.field(default_factory=list)
 
 
-def _episode_rows(names, seed_of, learners, metrics, episodes, *, with_learner):
+def _episode_rows(names, seed_of, learners, metrics, episodes, with_learner):
     """CSV rows of the episodes finished in one chunk by ``learners``.
 
     Row ``j`` of every ``metrics`` array belongs to learner ``learners[j]``.
     """
-    count = np.asarray(metrics["episode/count"])
-    start = np.asarray(metrics["episode/count_at_start"])
-    tables = {
-        k: np.asarray(metrics[f"episode/{k}"])
-        for k in ("return", "length", "success", "actor_step_size", "critic_step_size")
-    }
-    capacity = tables["return"].shape[1]
+    m = {k: np.asarray(v) for k, v in metrics.items() if k.startswith("episode/")}
+    capacity = m["episode/return"].shape[1]
     rows = []
     for j, i in enumerate(learners):
-        stop = min(int(count[j]), capacity, episodes or capacity)
-        for e in range(int(start[j]), stop):
+        stop = min(int(m["episode/count"][j]), capacity, episodes or capacity)
+        for e in range(int(m["episode/count_at_start"][j]), stop):
+            ret, length = m["episode/return"][j, e], int(m["episode/length"][j, e])
             rows.append(
                 ({LEARNER: int(i)} if with_learner else {})
                 | {
                     "setting": names[i],
                     "seed": seed_of[i],
                     "episode": e,
-                    "return": float(tables["return"][j, e]),
-                    "length": int(tables["length"][j, e]),
-                    "reward_per_step": reward_per_step(
-                        tables["return"][j, e], int(tables["length"][j, e])
-                    ),
-                    "success": bool(tables["success"][j, e]),
-                    "actor_step_size": float(tables["actor_step_size"][j, e]),
-                    "critic_step_size": float(tables["critic_step_size"][j, e]),
+                    "return": float(ret),
+                    "length": length,
+                    "reward_per_step": reward_per_step(ret, length),
+                    "success": bool(m["episode/success"][j, e]),
+                    "actor_step_size": float(m["episode/actor_step_size"][j, e]),
+                    "critic_step_size": float(m["episode/critic_step_size"][j, e]),
                 }
             )
     return rows
-
-
-_STATS_INPUTS = ("episode/count", "episode/return", "fault/flag", "train/env_steps")
-
-
-def _stats_inputs(metrics):
-    return {k: metrics[k] for k in _STATS_INPUTS}
 
 
 def _learner_stats(metrics):
@@ -231,33 +202,21 @@ def all_faulted(names: Sequence[str], fault: np.ndarray) -> list[str]:
     return [name for name, flags in by_setting.items() if all(flags)]
 
 
-def process_curves_paths(out_dir: str | pathlib.Path, name: str) -> list[pathlib.Path]:
-    """The per-process logs ``{name}_curves.p{k}.csv`` in ``out_dir``, by ``k``."""
-    found = {}
-    for path in pathlib.Path(out_dir).glob(f"{name}_curves.p*.csv"):
-        k = path.name[len(f"{name}_curves.p") : -len(".csv")]
-        if k.isdigit():
-            found[int(k)] = path
-    return [found[k] for k in sorted(found)]
-
-
 def merge_process_curves(
     out_dir: str | pathlib.Path, name: str, processes: int | None = None
 ) -> pathlib.Path:
     """Merges a multi-process sweep's logs into ``{name}_curves.csv``.
 
-    Each process ``k`` logs the episodes of its own learners to
-    ``{name}_curves.p{k}.csv``, with a leading ``learner`` column (the
-    learner's index in the batch). The merge orders the rows by chunk, learner
-    and episode and drops that column: the table a single process writes, text
-    for text. :func:`run_sweep` calls it at the end; call it yourself to look
-    at an unfinished run.
+    Process ``k`` logs its own learners' episodes to ``{name}_curves.p{k}.csv``
+    with a leading ``learner`` column (the index in the batch); the merge
+    orders the rows by chunk, learner and episode and drops that column: the
+    table one process writes, text for text. :func:`run_sweep` calls it at the
+    end; call it to look at an unfinished run.
 
     Args:
       out_dir: the sweep's results folder.
       name: the sweep's name (``SweepSpec.name``).
-      processes: how many per-process logs there must be (``None``: whatever
-        is there).
+      processes: how many per-process logs there must be (``None``: any).
 
     Returns:
       The merged file's path.
@@ -265,7 +224,10 @@ def merge_process_curves(
     Raises:
       ValueError: no per-process logs, or not ``processes`` of them.
     """
-    paths = process_curves_paths(out_dir, name)
+    pattern = re.compile(rf"{re.escape(name)}_curves\.p(\d+)\.csv")
+    files = pathlib.Path(out_dir).iterdir()
+    found = {int(m[1]): f for f in files if (m := pattern.fullmatch(f.name))}
+    paths = [found[k] for k in sorted(found)]
     if processes is not None and len(paths) != processes:
         raise ValueError(f"expected {processes} per-process logs, found {paths}")
     return merge_logs(
@@ -296,7 +258,11 @@ class SweepBatch:
     names: list[str]
     seed_of: list[int]
     mesh: jax.sharding.Mesh
-    sharding: jax.sharding.NamedSharding
+
+    @property
+    def sharding(self) -> jax.sharding.NamedSharding:
+        """The learner-axis sharding of ``mesh``."""
+        return learner_sharding(self.mesh)
 
     @property
     def num(self) -> int:
@@ -330,9 +296,7 @@ def build_batch(spec: SweepSpec, devices: Sequence[jax.Device] | None) -> SweepB
     mesh = learner_mesh(devices)
     (keys, hparams), _ = pad_learners((keys, hparams), mesh.size)
     keys, hparams = shard_learners((keys, hparams), mesh)
-    return SweepBatch(
-        learner, hparams, keys, names, seed_of, mesh, learner_sharding(mesh)
-    )
+    return SweepBatch(learner, hparams, keys, names, seed_of, mesh)
 
 
 def compile_programs(spec: SweepSpec, batch: SweepBatch):
@@ -374,7 +338,7 @@ def compile_programs(spec: SweepSpec, batch: SweepBatch):
         return ChunkView(
             learners=rows[real].tolist(),
             local=jax.tree.map(lambda x: x[real], local),
-            stats=unpad(gather(learner_stats(_stats_inputs(metrics))), batch.num),
+            stats=unpad(gather(learner_stats(metrics)), batch.num),
         )
 
     return init_fn, chunk_fn, observe
@@ -414,39 +378,26 @@ def open_log(spec: SweepSpec, out: pathlib.Path) -> CsvLogger:
     """The episode log: ``{name}_curves.csv``, or this process's own log."""
     if jax.process_count() == 1:
         return CsvLogger(out / f"{spec.name}_curves.csv", CURVE_COLUMNS)
-    return CsvLogger(
-        out / f"{spec.name}_curves.p{jax.process_index()}.csv",
-        (LEARNER, *CURVE_COLUMNS),
-    )
+    path = out / f"{spec.name}_curves.p{jax.process_index()}.csv"
+    return CsvLogger(path, (LEARNER, *CURVE_COLUMNS))
 
 
-def log_chunk(
-    log: CsvLogger, spec: SweepSpec, batch: SweepBatch, chunk: int, view: ChunkView
-) -> None:
+def log_chunk(log, spec: SweepSpec, batch: SweepBatch, chunk: int, view) -> None:
     """Step 3 (after each chunk): appends the episodes the chunk finished."""
-    rows = _episode_rows(
-        batch.names,
-        batch.seed_of,
-        view.learners,
-        view.local,
-        spec.episodes,
-        with_learner=jax.process_count() > 1,
-    )
+    multi = jax.process_count() > 1
+    names, seeds = batch.names, batch.seed_of
+    rows = _episode_rows(names, seeds, view.learners, view.local, spec.episodes, multi)
     log.append(chunk, rows)
 
 
-def make_progress(
-    spec: SweepSpec, batch: SweepBatch, enabled: bool | None
-) -> ChunkProgress:
+def make_progress(spec: SweepSpec, batch: SweepBatch, enabled: bool | None):
     """The bar (a terminal) or the per-chunk lines (a log); process 0 only."""
 
     def stats(view: ChunkView) -> dict:
         count, last = view.stats["count"], view.stats["last_return"]
         ran = count > 0
-        return {
-            "episodes": int(count.min()),
-            "return": float(np.mean(last[ran])) if ran.any() else 0.0,
-        }
+        mean = float(np.mean(last[ran])) if ran.any() else 0.0
+        return {"episodes": int(count.min()), "return": mean}
 
     def fraction(view: ChunkView) -> float:
         steps = float(np.max(view.stats["env_steps"])) / spec.env_steps
@@ -466,8 +417,7 @@ def make_progress(
 
 def _episodes_done(view: ChunkView) -> np.ndarray:
     """Per learner its episodes, a frozen (faulted) learner counting as done."""
-    count = view.stats["count"].astype(np.float64)
-    return np.where(view.stats["fault"], np.inf, count)
+    return np.where(view.stats["fault"], np.inf, view.stats["count"])
 
 
 def should_stop(spec: SweepSpec, view: ChunkView) -> bool:
