@@ -32,7 +32,7 @@ from acerjax.experiment.fingerprint import (
     config_fingerprint,
     describe_config,
 )
-from acerjax.experiment.sharding import gather, local_rows
+from acerjax.experiment.sharding import gather, is_key, local_rows
 
 FORMAT = "acerjax-checkpoint-v2"
 STATE, MANIFEST = "state", "manifest"
@@ -67,22 +67,12 @@ def save_checkpoint(
 ) -> pathlib.Path:
     """Writes ``state`` to a new checkpoint directory ``path``, atomically.
 
-    With several processes every process calls it alike; each writes its
-    own shards.
-
-    Args:
-      path: the directory to create; it must not exist yet.
-      state: any pytree of arrays (jax, NumPy, typed PRNG keys) and scalars.
-      config: the run's configuration (see
-        :func:`~acerjax.experiment.fingerprint.describe_config`).
-      metadata: small JSON-serialisable extras (e.g. ``{"chunk": 3}``), given
-        back by :func:`read_manifest`.
-
-    Returns:
-      The committed checkpoint directory.
-
-    Raises:
-      CheckpointError: ``path`` already exists.
+    ``state`` is any pytree of arrays (jax, NumPy, typed PRNG keys) and
+    scalars; ``config`` the run's configuration (see
+    :func:`~acerjax.experiment.fingerprint.describe_config`); ``metadata``
+    small JSON extras (e.g. ``{"chunk": 3}``) for :func:`read_manifest`. With
+    several processes each calls it alike and writes its own shards. Returns
+    the committed directory; raises :class:`CheckpointError` if it exists.
 
     Example:
       >>> import tempfile
@@ -105,7 +95,7 @@ def _save_args(state: Any, config: Any, metadata: Mapping[str, Any] | None):
     """The two orbax items of a checkpoint of ``state`` (see the module doc)."""
     leaves, arrays, host = [], {}, {}
     for i, (p, leaf) in enumerate(jax.tree_util.tree_flatten_with_path(state)[0]):
-        impl = str(jax.random.key_impl(leaf)) if _is_key(leaf) else None
+        impl = str(jax.random.key_impl(leaf)) if is_key(leaf) else None
         value = jax.random.key_data(leaf) if impl else leaf
         is_global = (
             isinstance(value, jax.Array)
@@ -434,11 +424,6 @@ class CheckpointStore:
 # --- helpers ----------------------------------------------------------------
 
 
-def _is_key(x: Any) -> bool:
-    dtype = getattr(x, "dtype", None)
-    return dtype is not None and jax.dtypes.issubdtype(dtype, jax.dtypes.prng_key)
-
-
 def _row_digests(arr: np.ndarray) -> np.ndarray:
     """``uint8[rows, 32]``: the sha256 of each row (``[32]`` for a 0-d array)."""
     arr = np.asarray(arr, order="C")
@@ -469,7 +454,7 @@ def _describe_leaf(path: Any, leaf: Any) -> dict[str, Any]:
     """A template leaf's key path, shape and (canonical) dtype."""
     if not (hasattr(leaf, "dtype") and hasattr(leaf, "shape")):
         leaf = jax.eval_shape(jnp.asarray, leaf)  # a Python scalar
-    dtype = leaf.dtype if _is_key(leaf) else jax.dtypes.canonicalize_dtype(leaf.dtype)
+    dtype = leaf.dtype if is_key(leaf) else jax.dtypes.canonicalize_dtype(leaf.dtype)
     return {
         "path": jax.tree_util.keystr(path),
         "shape": list(leaf.shape),

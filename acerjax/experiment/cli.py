@@ -1,11 +1,10 @@
 """The scaffold of the sweep scripts in ``experiments/``: flags, checks, run, report.
 
-A script describes itself as a :class:`SweepScript` (its size presets, its own
-flags and how to build a :class:`~acerjax.experiment.sweep.SweepSpec` from the
-parsed flags); :meth:`SweepScript.main` does the rest alike for every script:
-it parses and checks the flags (bad input is one line on stderr and exit
-status 2, naming the flag), runs or resumes the sweep, and prints where the
-results went, the fixed point's per-stage verdicts and the wall time.
+A script describes itself as a :class:`SweepScript` (size presets, its own
+flags, how to build a :class:`~acerjax.experiment.sweep.SweepSpec` from the
+flags); :meth:`SweepScript.main` parses and checks the flags (bad input is one
+line on stderr and exit status 2, naming the flag), runs or resumes the sweep
+and prints where the results went, the fixed point's verdicts and the time.
 """
 
 from __future__ import annotations
@@ -39,17 +38,8 @@ class SweepParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
-def positive_int(text: str) -> int:
-    """An argparse type: an integer >= 1."""
-    return _int_at_least(text, 1)
-
-
-def nonnegative_int(text: str) -> int:
-    """An argparse type: an integer >= 0."""
-    return _int_at_least(text, 0)
-
-
-def _int_at_least(text: str, minimum: int) -> int:
+def positive_int(text: str, minimum: int = 1) -> int:
+    """An argparse type: an integer >= 1 (>= ``minimum``)."""
     try:
         value = int(text)
     except ValueError:
@@ -57,6 +47,11 @@ def _int_at_least(text: str, minimum: int) -> int:
     if value < minimum:
         raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
     return value
+
+
+def nonnegative_int(text: str) -> int:
+    """An argparse type: an integer >= 0."""
+    return positive_int(text, 0)
 
 
 def step_size(text: str) -> float:
@@ -153,11 +148,7 @@ class SweepScript:
         return p
 
     def parse(self, argv: list[str] | None = None):
-        """Parses and checks the flags; builds the spec.
-
-        Returns:
-          ``(args, spec, out)``: the flags, the :class:`SweepSpec` and the
-          results folder.
+        """``(args, spec, out)``: the checked flags, the spec, the results folder.
 
         Raises:
           SystemExit: status 2 after a one-line error naming the flag.
@@ -182,11 +173,7 @@ class SweepScript:
             p.error(str(e))
 
     def main(self, argv: list[str] | None = None, *, file: IO[str] | None = None):
-        """Runs (or resumes) the sweep the flags describe and reports on it.
-
-        Args:
-          argv: the flags (default ``sys.argv[1:]``).
-          file: where the report goes (default stdout).
+        """Runs (or resumes) the sweep of ``argv`` and reports to ``file``.
 
         Returns:
           The :class:`~acerjax.experiment.sweep.SweepResult`.
@@ -225,14 +212,9 @@ class SweepScript:
 def sweep_report(result, *, wall_seconds: float, stages: int = 4) -> str:
     """What a finished sweep tells its user: files, verdicts, wall time.
 
-    Args:
-      result: a :class:`~acerjax.experiment.sweep.SweepResult` (of process 0).
-      wall_seconds: the command's wall time.
-      stages: equal stages of episodes the verdicts are given for.
-
-    Returns:
-      A few lines of text; the verdict table is markdown (see
-      :func:`acerjax.analysis.claims.verdict_table`).
+    ``result``: a :class:`~acerjax.experiment.sweep.SweepResult` (of process
+    0); the verdicts are given for ``stages`` equal stages of episodes, as a
+    markdown table (:func:`acerjax.analysis.claims.verdict_table`).
     """
     from acerjax.analysis.claims import (
         diverged_settings,

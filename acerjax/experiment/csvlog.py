@@ -2,13 +2,10 @@
 
 Every row carries the chunk that produced it in a leading ``chunk`` column, so
 that a resumed run can :meth:`CsvLogger.rewind` the file to the chunks its
-checkpoint covers and re-log the rest; an interrupted-then-resumed run then
-leaves the same file, byte for byte, as an uninterrupted one. Floats are
-written as the shortest text that reads back to the same value of their dtype.
-
-With several processes each one keeps its own log of the rows it computed;
-:func:`merge_logs` puts them back together into the one table a single
-process writes.
+checkpoint covers and re-log the rest: an interrupted-then-resumed run leaves
+the same bytes as an uninterrupted one. Floats are written as the shortest
+text that reads back to the same value of their dtype. :func:`merge_logs`
+joins per-process logs into the table one process writes.
 """
 
 from __future__ import annotations
@@ -43,11 +40,9 @@ class CsvLogger:
     """
 
     def __init__(self, path: str | os.PathLike, columns: Sequence[str]):
-        """Sets up a log; nothing is written until :meth:`rewind` or :meth:`append`.
+        """A log at ``path`` of ``columns`` (``"chunk"`` is prepended).
 
-        Args:
-          path: the CSV file.
-          columns: the metric columns, in order; ``"chunk"`` is prepended.
+        Nothing is written until :meth:`rewind` or :meth:`append`.
 
         Raises:
           ValueError: ``columns`` is empty, has duplicates, or names ``"chunk"``.
@@ -82,10 +77,8 @@ class CsvLogger:
     def append(self, chunk: int, rows: Sequence[Mapping[str, Any]]) -> None:
         """Appends the rows of one chunk and flushes them to disk.
 
-        Args:
-          chunk: the chunk the rows belong to.
-          rows: dicts with exactly the logger's columns as keys; values are
-            numbers, strings, booleans or 0-d arrays.
+        ``rows`` are dicts with exactly the logger's columns as keys; values
+        are numbers, strings, booleans or 0-d arrays.
 
         Raises:
           ValueError: a row has missing or extra keys, or a non-scalar value;
@@ -120,16 +113,9 @@ def merge_logs(
 ) -> pathlib.Path:
     """Merges logs with the same header into one, ordered by chunk then ``sort_by``.
 
-    Cells are copied as text, so the merged file holds the bytes the parts
-    hold. Rows that tie on every key keep the order of ``paths``, then of the
-    file. The write is atomic.
-
-    Args:
-      paths: the :class:`CsvLogger` files to merge (a torn last line of one
-        is dropped, as :meth:`CsvLogger.rewind` drops it).
-      out_path: the merged file (replaced if it exists).
-      sort_by: integer columns ordering the rows within a chunk.
-      drop: columns left out of the merged file.
+    Cells are copied as text (the merged file holds the parts' bytes); rows
+    that tie keep the order of ``paths``, then of the file; a torn last line
+    is dropped; ``drop`` columns are left out; the write is atomic.
 
     Returns:
       ``out_path``.

@@ -51,16 +51,13 @@ class ChunkProgress:
         """Configures the progress; it starts with :meth:`start`.
 
         Args:
-          env_steps_per_chunk: environment steps one chunk performs, summed
-            over all vmapped learners (the rate is total steps per second).
-          stats_fn: maps a chunk's metrics to ``{name: scalar}`` for the
-            postfix, e.g. ``{"return": metrics["train/return"].mean()}``.
-          fraction_fn: maps a chunk's metrics to the fraction of the run done
-            (in [0, 1]), for the estimate of the time left of a run that may
-            stop early (e.g. once every learner finished its episodes);
-            ``None``: chunks done / total chunks.
-          totals: ``{name: total}`` of statistics the lines show as
-            ``value/total`` (e.g. ``{"episodes": 30}``).
+          env_steps_per_chunk: environment steps of one chunk, summed over
+            the vmapped learners.
+          stats_fn: a chunk's metrics to ``{name: scalar}`` for the postfix,
+            e.g. ``{"return": metrics["train/return"].mean()}``.
+          fraction_fn: a chunk's metrics to the fraction of the run done, for
+            the time left of a run that may stop early; ``None``: chunks.
+          totals: ``{name: total}`` of statistics shown as ``value/total``.
           enabled: ``True`` draws the bar, ``False`` shows nothing, ``None``
             draws it on a terminal and writes a line per chunk elsewhere.
           desc: the bar's (and the lines') label.

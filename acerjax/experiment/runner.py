@@ -11,12 +11,10 @@
 
 Rerunning the same command resumes: the newest committed checkpoint ``c`` is
 restored (verified bit for bit), the logs are rewound to the chunks before
-``c`` and ``on_chunk(c, ...)`` is replayed from the checkpoint (it holds chunk
-``c``'s metrics), then chunk ``c + 1`` runs. Logging after the commit and
-replaying on resume means every chunk is logged exactly once whatever instant a
-kill hits, so an interrupted-then-resumed run logs the same rows as an
-uninterrupted one, and (the restored carry being bit-identical and the chunk
-program the same) ends in the same state.
+``c``, ``on_chunk(c, ...)`` is replayed from the checkpoint (it holds chunk
+``c``'s metrics), then chunk ``c + 1`` runs. So every chunk is logged exactly
+once whatever instant a kill hits, and a resumed run ends in the state and
+with the logs of an uninterrupted one.
 """
 
 from __future__ import annotations
@@ -44,13 +42,9 @@ Metrics = Any
 class RunResult(Generic[Carry]):
     """What :func:`run_chunks` returns.
 
-    Attributes:
-      carry: the carry after the last chunk.
-      metrics: the last chunk's metrics.
-      seen: ``observe(metrics)`` (the metrics without ``observe``).
-      resumed_from: the chunk whose checkpoint this process started from, or
-        ``None`` for a fresh start.
-      chunks_run: how many chunks this process computed.
+    The final ``carry`` and ``metrics``, ``seen = observe(metrics)``, the
+    chunk whose checkpoint the run resumed from (``None``: a fresh start) and
+    how many chunks it computed.
     """
 
     carry: Carry

@@ -128,11 +128,10 @@ def _global_array(x: Any, sharding: NamedSharding) -> jax.Array:
     if isinstance(x, jax.Array) and not x.is_fully_addressable:
         # Already global, laid out otherwise: no host holds all of it.
         return jax.jit(lambda a: a, out_shardings=sharding)(x)
-    is_key = _is_key(x)
-    impl = jax.random.key_impl(x) if is_key else None
-    data = np.asarray(jax.random.key_data(x) if is_key else x)
+    impl = jax.random.key_impl(x) if is_key(x) else None
+    data = np.asarray(x if impl is None else jax.random.key_data(x))
     out = jax.make_array_from_callback(data.shape, sharding, lambda i: data[i])
-    return jax.random.wrap_key_data(out, impl=impl) if is_key else out
+    return out if impl is None else jax.random.wrap_key_data(out, impl=impl)
 
 
 def local_rows(tree: Any) -> tuple[np.ndarray, Any]:
@@ -154,7 +153,7 @@ def local_rows(tree: Any) -> tuple[np.ndarray, Any]:
 
     def rows_of(x):
         nonlocal found
-        if _is_key(x):
+        if is_key(x):
             x = jax.random.key_data(x)
         if not x.ndim:
             raise ValueError("local_rows needs leaves with a leading learner axis")
@@ -244,7 +243,8 @@ def is_primary() -> bool:
     return jax.process_index() == 0
 
 
-def _is_key(x: Any) -> bool:
+def is_key(x: Any) -> bool:
+    """Whether ``x`` holds typed PRNG keys."""
     dtype = getattr(x, "dtype", None)
     return dtype is not None and jax.dtypes.issubdtype(dtype, jax.dtypes.prng_key)
 

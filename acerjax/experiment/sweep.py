@@ -64,14 +64,12 @@ class SweepSpec:
       name: file prefix of the results (``"octopus"`` → ``octopus_curves.csv``).
       config: the learner's static config (its ``hparams`` are the base).
       constants: constant step-sizes (actor = critic) compared with the fixed
-        point.
-      include_fixed_point: add the fixed-point setting.
-      seeds: runs per setting.
+        point (with ``include_fixed_point``).
+      seeds: runs per setting; ``seed``: the base PRNG seed.
       episodes: stop once every learner finished this many episodes (and log
         only those); ``None`` runs ``env_steps`` steps.
       env_steps: the most environment steps per learner.
       chunk_steps: environment steps per jitted chunk (one checkpoint each).
-      seed: the base PRNG seed.
     """
 
     name: str
@@ -242,14 +240,9 @@ def merge_process_curves(
 class SweepBatch:
     """The learners of a sweep, laid out over the devices (:func:`build_batch`).
 
-    Attributes:
-      learner: the learner of ``spec.config``.
-      hparams: ``[P]`` per-learner hyperparameters, sharded (``P`` = ``num``
-        padded to a multiple of the device count).
-      keys: ``[P]`` typed PRNG keys, sharded.
-      names: ``[num]`` setting name of each real learner.
-      seed_of: ``[num]`` the seed index of each real learner.
-      mesh: the learner mesh; ``sharding`` its learner-axis sharding.
+    ``hparams`` and ``keys`` are ``[P]`` (``num`` padded to a multiple of the
+    device count), sharded over ``mesh``; ``names`` and ``seed_of`` are the
+    setting name and seed index of each of the ``num`` real learners.
     """
 
     learner: Any
@@ -261,26 +254,22 @@ class SweepBatch:
 
     @property
     def sharding(self) -> jax.sharding.NamedSharding:
-        """The learner-axis sharding of ``mesh``."""
         return learner_sharding(self.mesh)
 
     @property
     def num(self) -> int:
-        """Real learners (the padding excluded)."""
         return len(self.names)
 
     @property
     def num_padded(self) -> int:
-        """Learners in the carry (the padding included)."""
         return int(self.keys.shape[0])
 
 
 def build_batch(spec: SweepSpec, devices: Sequence[jax.Device] | None) -> SweepBatch:
     """Step 1: the grid of settings × seeds, padded and sharded over ``devices``.
 
-    Seed ``k`` of every setting starts from the same key (common random
-    numbers). With several processes each builds the same keys and hparams and
-    keeps the rows of its own devices: global arrays.
+    With several processes each builds the same keys and hparams and keeps
+    the rows of its own devices: global arrays.
     """
     learner = make_learner(spec.config)
     hparams, names = hparam_grid(
@@ -303,11 +292,9 @@ def compile_programs(spec: SweepSpec, batch: SweepBatch):
     """Step 2: the jitted programs ``(init_fn, chunk_fn, observe)``.
 
     ``chunk_fn`` advances every learner by ``spec.chunk_steps`` steps and
-    adds ``episode/count_at_start`` to its metrics (where the chunk's new
-    episodes begin); ``observe`` turns a chunk's metrics into the
+    adds ``episode/count_at_start`` to its metrics; ``observe`` makes the
     :class:`ChunkView` the log, the progress and the stop test read. Fixed
-    in/out shardings keep the donated carry split over the devices chunk
-    after chunk (and place a restored carry before the first call).
+    in/out shardings keep the donated carry split over the devices.
     """
     sharding = batch.sharding
     init = jax.jit(batch.learner.jit_batched_init(), out_shardings=sharding)
@@ -531,25 +518,21 @@ def run_sweep(
 ) -> SweepResult:
     """Runs (or resumes) a sweep and writes its CSV, figures and a summary.
 
-    With several processes, every process calls it alike (same arguments, a
-    folder every process sees); it first calls
-    :func:`~acerjax.experiment.sharding.maybe_initialize_distributed`, a no-op
-    unless the launcher's variables ask for ``jax.distributed``.
+    With several processes every one calls it alike, on folders all see
+    (:func:`~acerjax.experiment.sharding.maybe_initialize_distributed` first).
 
     Args:
       spec: the sweep.
       out_dir: results folder: ``{name}_curves.csv``, ``figures/``,
-        ``{name}_summary.json`` (and ``{name}_curves.p{k}.csv`` per process
-        when there are several).
+        ``{name}_summary.json`` (and ``{name}_curves.p{k}.csv`` per process).
       ckpt_dir: checkpoint folder (default ``out_dir/checkpoints/{name}``).
       resume: ``False`` refuses to start when checkpoints exist.
       progress: ``True`` draws the bar, ``False`` shows nothing, ``None``
-        draws the bar on a terminal and writes a line per chunk otherwise
-        (never on processes other than 0).
+        draws it on a terminal and writes a line per chunk otherwise (only
+        on process 0).
       smooth: moving-average window (episodes) of the figures.
       devices: the devices the learners are sharded over (default
-        ``jax.devices()``, all of them, of every process; one device makes
-        sharding a no-op).
+        ``jax.devices()``, of every process).
 
     Returns:
       A :class:`SweepResult`.
