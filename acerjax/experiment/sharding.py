@@ -271,16 +271,11 @@ def maybe_initialize_distributed(environ: Mapping[str, str] | None = None) -> bo
     env = os.environ if environ is None else environ
     if jax.distributed.is_initialized():
         return False
-    address = env.get("JAX_COORDINATOR_ADDRESS")
-    if address:
-        kwargs = {"coordinator_address": address}
-        for key, arg in (
-            ("JAX_NUM_PROCESSES", "num_processes"),
-            ("JAX_PROCESS_ID", "process_id"),
-        ):
-            if env.get(key):
-                kwargs[arg] = int(env[key])
-        jax.distributed.initialize(**kwargs)
+    if env.get("JAX_COORDINATOR_ADDRESS"):
+        names = {"JAX_NUM_PROCESSES": "num_processes", "JAX_PROCESS_ID": "process_id"}
+        kwargs = {arg: int(env[key]) for key, arg in names.items() if env.get(key)}
+        address = env["JAX_COORDINATOR_ADDRESS"]
+        jax.distributed.initialize(coordinator_address=address, **kwargs)
         return True
     if any(int(env.get(k, "1") or "1") > 1 for k in _CLUSTER_SIZE_VARS):
         jax.distributed.initialize()  # JAX reads the launcher's variables
