@@ -188,16 +188,9 @@ def _learner_stats(metrics):
 
 
 def all_faulted(names: Sequence[str], fault: np.ndarray) -> list[str]:
-    """Settings every learner of which was frozen by fault isolation.
-
-    Args:
-      names: ``[B]`` setting name of each learner.
-      fault: ``[B]`` bool, the learner's fault flag.
-    """
-    by_setting: dict[str, list[bool]] = {}
-    for name, f in zip(names, np.asarray(fault), strict=True):
-        by_setting.setdefault(name, []).append(bool(f))
-    return [name for name, flags in by_setting.items() if all(flags)]
+    """Settings all of whose learners were frozen (``[B]`` names and flags)."""
+    fault, of = np.asarray(fault, bool), np.asarray(names)
+    return [name for name in dict.fromkeys(names) if fault[of == name].all()]
 
 
 def merge_process_curves(
@@ -421,20 +414,18 @@ def figure_title(spec: SweepSpec, batch: SweepBatch, smooth: int) -> str:
     devices = f"{batch.mesh.size} × {kind}" if batch.mesh.size > 1 else kind
     budget = (
         f"{spec.episodes} episodes"
-        if spec.episodes is not None
+        if spec.episodes
         else f"{spec.env_steps:,} env steps"
     )
-    settings = len(set(batch.names))
     smoothing = (
-        f"each run smoothed by a trailing mean over {smooth} episodes, "
-        "then averaged over seeds"
+        f"each run smoothed by a trailing mean over {smooth} episodes, then "
+        "averaged over seeds"
         if smooth > 1
         else "averaged over seeds, no smoothing"
     )
     return (
-        f"{spec.name}: {settings} settings × {spec.seeds} seeds, {budget}, "
-        f"comp_steps {spec.config.comp_steps}, {devices}\n"
-        f"{smoothing}"
+        f"{spec.name}: {len(set(batch.names))} settings × {spec.seeds} seeds, "
+        f"{budget}, comp_steps {spec.config.comp_steps}, {devices}\n{smoothing}"
     )
 
 
@@ -449,19 +440,17 @@ def finish(
     smooth: int,
 ) -> SweepResult:
     """Step 4: merges the logs, writes the figures and the summary (process 0)."""
-    processes = jax.process_count()
     view: ChunkView = result.seen
     csv_path = out / f"{spec.name}_curves.csv"
     summary_path = out / f"{spec.name}_summary.json"
     figures = []
     sync_processes("acerjax_sweep_logged")  # every per-process log is complete
     if is_primary():
-        if processes > 1:
-            merge_process_curves(out, spec.name, processes)
-        curves = learning_curves(read_curves_csv(csv_path), smooth=smooth)
+        if jax.process_count() > 1:
+            merge_process_curves(out, spec.name, jax.process_count())
         s, names = view.stats, batch.names
         figures = plot_sweep(
-            curves,
+            learning_curves(read_curves_csv(csv_path), smooth=smooth),
             out / "figures",
             prefix=spec.name,
             with_success=spec.episodes is not None,
@@ -469,17 +458,13 @@ def finish(
             diverged=all_faulted(names, s["fault"]),
             title=figure_title(spec, batch, smooth),
         )
+        ran = s["count"][~s["fault"]]  # a frozen learner stops counting
         summary = {
-            "settings": sorted(set(names), key=names.index),
+            "settings": list(dict.fromkeys(names)),
             "learners": batch.num,
             "env_steps_per_learner": int(np.max(s["env_steps"])),
-            # Over the learners that ran on (a frozen learner stops counting).
-            "episodes_min": int(s["count"][~s["fault"]].min())
-            if not np.all(s["fault"])
-            else 0,
-            "faulted_learners": [
-                n for n, f in zip(names, s["fault"], strict=True) if f
-            ],
+            "episodes_min": int(ran.min()) if ran.size else 0,
+            "faulted_learners": np.asarray(names)[s["fault"]].tolist(),
             "wall_seconds_this_process": wall,
             # Host time between chunk commits (the first includes compilation;
             # on a resume the first interval is the restore).
@@ -488,7 +473,7 @@ def finish(
             "resumed_from_chunk": result.resumed_from,
             "device": str(batch.mesh.devices.flat[0]),
             "device_count": batch.mesh.size,
-            "process_count": processes,
+            "process_count": jax.process_count(),
             "padded_learners": batch.num_padded - batch.num,
         }
         summary_path.write_text(json.dumps(summary, indent=1))
