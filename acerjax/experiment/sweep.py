@@ -145,35 +145,6 @@ class SweepResult:
     learners: list[int] = dataclasses.field(default_factory=list)
 
 
-def _episode_rows(names, seed_of, learners, metrics, episodes, with_learner):
-    """CSV rows of the episodes finished in one chunk by ``learners``.
-
-    Row ``j`` of every ``metrics`` array belongs to learner ``learners[j]``.
-    """
-    m = {k: np.asarray(v) for k, v in metrics.items() if k.startswith("episode/")}
-    capacity = m["episode/return"].shape[1]
-    rows = []
-    for j, i in enumerate(learners):
-        stop = min(int(m["episode/count"][j]), capacity, episodes or capacity)
-        for e in range(int(m["episode/count_at_start"][j]), stop):
-            ret, length = m["episode/return"][j, e], int(m["episode/length"][j, e])
-            rows.append(
-                ({LEARNER: int(i)} if with_learner else {})
-                | {
-                    "setting": names[i],
-                    "seed": seed_of[i],
-                    "episode": e,
-                    "return": float(ret),
-                    "length": length,
-                    "reward_per_step": reward_per_step(ret, length),
-                    "success": bool(m["episode/success"][j, e]),
-                    "actor_step_size": float(m["episode/actor_step_size"][j, e]),
-                    "critic_step_size": float(m["episode/critic_step_size"][j, e]),
-                }
-            )
-    return rows
-
-
 def _learner_stats(metrics):
     """The few per-learner numbers the bar, the stop test and the summary need."""
     count = metrics["episode/count"]
@@ -364,9 +335,27 @@ def open_log(spec: SweepSpec, out: pathlib.Path) -> CsvLogger:
 
 def log_chunk(log, spec: SweepSpec, batch: SweepBatch, chunk: int, view) -> None:
     """Step 3 (after each chunk): appends the episodes the chunk finished."""
-    multi = jax.process_count() > 1
-    names, seeds = batch.names, batch.seed_of
-    rows = _episode_rows(names, seeds, view.learners, view.local, spec.episodes, multi)
+    m = {k: v for k, v in view.local.items() if k.startswith("episode/")}
+    capacity = m["episode/return"].shape[1]
+    rows = []
+    for j, i in enumerate(view.learners):  # row j of ``m`` is learner i
+        stop = min(int(m["episode/count"][j]), capacity, spec.episodes or capacity)
+        for e in range(int(m["episode/count_at_start"][j]), stop):
+            ret, length = m["episode/return"][j, e], int(m["episode/length"][j, e])
+            rows.append(
+                ({LEARNER: int(i)} if jax.process_count() > 1 else {})
+                | {
+                    "setting": batch.names[i],
+                    "seed": batch.seed_of[i],
+                    "episode": e,
+                    "return": float(ret),
+                    "length": length,
+                    "reward_per_step": reward_per_step(ret, length),
+                    "success": bool(m["episode/success"][j, e]),
+                    "actor_step_size": float(m["episode/actor_step_size"][j, e]),
+                    "critic_step_size": float(m["episode/critic_step_size"][j, e]),
+                }
+            )
     log.append(chunk, rows)
 
 
