@@ -40,8 +40,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import orbax.checkpoint as ocp  # noqa: E402
 
-from acerjax.experiment import csvlog, runner  # noqa: E402
 from acerjax.experiment import checkpoint as ckpt_module  # noqa: E402
+from acerjax.experiment import csvlog, runner  # noqa: E402
 
 N_LEARNERS = 3
 BUFFER = 5  # ring-buffer capacity; 4 steps per chunk make it wrap around
