@@ -13,9 +13,7 @@ from acerjax.experiment import (
 )
 
 
-@pytest.mark.parametrize(
-    "module", [checkpoint, csvlog, fingerprint, progress, runner]
-)
+@pytest.mark.parametrize("module", [checkpoint, csvlog, fingerprint, progress, runner])
 def test_docstring_examples(module):
     result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
     assert result.attempted > 0
