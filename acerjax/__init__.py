@@ -16,7 +16,6 @@ The half-cheetah and the peers need the optional ``mjx`` extra
 with the core install.
 """
 
-from acerjax._extras import install_import_guard
 from acerjax.acer import (
     AcerConfig,
     AcerHParams,
@@ -36,10 +35,6 @@ from acerjax.optim import (
     nnx_value_and_grads_at_anchor,
     value_and_grads_at_anchor,
 )
-
-# Importing the half-cheetah or the peers without the ``mjx`` extra raises an
-# ImportError naming ``pip install 'acerjax[mjx]'``.
-install_import_guard()
 
 __all__ = [
     "AcerConfig",

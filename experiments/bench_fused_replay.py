@@ -193,7 +193,7 @@ def make_programs(sizes: Sizes, learners: int, env_steps: int, interpret: bool):
 
         return jax.lax.scan(env_step, state, bits)[0]
 
-    pp = hp.policy_params()
+    pp = hp
 
     def floor(agents, buffers, bits):
         del bits

@@ -136,7 +136,7 @@ def make_benchmarks(sizes: Sizes, num_steps: int, window_block: int = WINDOW_BLO
     def floor_scan(agent, buffer, key):
         del key
         layout = buffer.layout
-        pp = hp.policy_params()
+        pp = hp
 
         def floor_body(params, j):
             actor, critic = params

@@ -125,27 +125,30 @@ def test_tests_find_their_data_without_environment_variables():
 
 
 def test_core_import_needs_no_mjx_extra():
-    # Pretend the extra's packages are missing: acerjax and the fixed point
-    # still import, and the half-cheetah and the peers name the extra.
+    # Pretend the extra's packages are not installed: acerjax and the fixed
+    # point still import, and the half-cheetah and the peers name the extra.
     code = """
-import importlib.metadata as md
-real = md.version
-def version(name):
-    if name in ("mujoco", "mujoco-mjx", "brax"):
-        raise md.PackageNotFoundError(name)
-    return real(name)
-md.version = version
+import sys
+class NotInstalled:
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ("mujoco", "brax"):
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+sys.meta_path.insert(0, NotInstalled())
 import acerjax
 from acerjax import fixed_point
 fixed_point()
-for module in ("acerjax.envs.cheetah", "acerjax.peers"):
+for module in (
+    "acerjax.envs.cheetah",
+    "acerjax.envs.cheetah_c",
+    "acerjax.envs.cheetah_model",
+    "acerjax.peers",
+):
     try:
         __import__(module)
     except ImportError as err:
         assert "pip install 'acerjax[mjx]'" in str(err), err
     else:
         raise AssertionError(module + " imported without the extra")
-import sys
 assert not any(m.split(".")[0] in ("brax", "mujoco") for m in sys.modules)
 print("ok")
 """

@@ -10,22 +10,18 @@ from acerjax.acer.config import (
 from acerjax.acer.estimators import (
     CoefficientSum,
     accumulate_coefficient,
-    coefficient_from_log_ratios,
     randomized_truncated_coefficient,
-    sample_truncation,
     truncation_from_bits,
 )
 from acerjax.acer.faults import FaultState, all_finite
-from acerjax.acer.intensity import ConstantIntensity, IntensitySchedule, LinearRamp
+from acerjax.acer.intensity import LinearRamp
 from acerjax.acer.networks import (
     AcerNetworks,
-    FlatLayout,
     make_acer_networks,
     make_mlp,
 )
 from acerjax.acer.policies import (
     GaussianPolicy,
-    PolicyParams,
     SoftmaxPolicy,
     make_policy,
 )
@@ -39,7 +35,6 @@ from acerjax.acer.replay import (
     buffer_init,
     offset_from_bits,
     read_window,
-    sample_offset,
 )
 from acerjax.acer.replay_step import (
     AgentState,
@@ -48,8 +43,6 @@ from acerjax.acer.replay_step import (
     actor_coefficient,
     agent_init,
     critic_coefficient,
-    current_step_sizes,
-    make_optimizers,
     make_replay_step,
     replay_bits,
     window_rows,
@@ -78,20 +71,16 @@ __all__ = [
     "AcerNetworks",
     "AgentState",
     "CoefficientSum",
-    "ConstantIntensity",
     "EpisodeTable",
     "FaultState",
     "FixedPointRule",
-    "FlatLayout",
     "GaussianPolicy",
-    "IntensitySchedule",
     "Learner",
     "LearnerState",
     "LinearRamp",
     "OptaxMethod",
     "OptaxMixtureRule",
     "OptaxRule",
-    "PolicyParams",
     "ReplayBuffer",
     "ReplayInfo",
     "ReplayStepSpec",
@@ -107,16 +96,13 @@ __all__ = [
     "buffer_add",
     "buffer_init",
     "canonicalize_hparams",
-    "coefficient_from_log_ratios",
     "critic_coefficient",
-    "current_step_sizes",
     "half_cheetah_preset",
     "hparam_grid",
     "k_max_for_tail",
     "make_acer_networks",
     "make_learner",
     "make_mlp",
-    "make_optimizers",
     "make_policy",
     "make_replay_step",
     "make_train",
@@ -125,8 +111,6 @@ __all__ = [
     "randomized_truncated_coefficient",
     "read_window",
     "replay_bits",
-    "sample_offset",
-    "sample_truncation",
     "setting_name",
     "setting_names",
     "stack_hparams",

@@ -22,7 +22,6 @@ Both are validated on the host before anything compiles; a bad value raises a
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any
 
 import jax
@@ -30,13 +29,12 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from acerjax.acer.intensity import IntensitySchedule, LinearRamp
-from acerjax.acer.policies import PolicyParams
+from acerjax.acer.intensity import LinearRamp
+from acerjax.acer.networks import ACTIVATIONS
 from acerjax.acer.step_rules import DEFAULT_STEP_RULE, FixedPointRule, StepRule
 from acerjax.envs.base import BoxActions, DiscreteActions, Environment
 from acerjax.optim import FixedPointHyperParams, check_hyperparams
 
-ACTIVATIONS = ("tanh", "logistic")
 REPLAY_IMPLS = ("xla", "pallas")
 
 
@@ -70,14 +68,9 @@ def k_max_for_tail(rho: float, tail: float = 1e-4) -> int:
     """
     if not 0.0 <= rho < 1.0:
         raise ValueError(f"rho must lie in [0, 1), got {rho}")
-    if rho == 0.0:
-        return 0
-    m = max(0, math.ceil(math.log(tail) / math.log(rho)) - 1)
-    # Float rounding of the logarithms can be off by one either way: fix up.
+    m = 0
     while rho ** (m + 1) >= tail:
         m += 1
-    while m > 0 and rho**m < tail:
-        m -= 1
     return m
 
 
@@ -101,7 +94,9 @@ class AcerHParams:
         κ₀, β₀, k₀, n_min, … and the static h̄ options; validated by
         :func:`acerjax.optim.check_hyperparams`).
       critic_fixed_point: the critic's fixed-point module (α₀ = 0.3).
-      temperature: τ of the softmax actor, P(i) ∝ exp(μᵢ/τ) (eq. 20).
+      temperature: τ of the softmax actor, P(i) ∝ exp(μᵢ/τ) (eq. 20); this
+        and the next three leaves are the policies' parameters
+        (:mod:`acerjax.acer.policies` reads them from the hparams).
       sigma: σ of the Gaussian actor N(μ, σ²I).
       penalty_coef: c of the penalty l(s, θ) = c Σ max{0, |μᵢ| − bound}².
       penalty_bound: the bound of that penalty.
@@ -124,15 +119,6 @@ class AcerHParams:
     penalty_coef: Any = 1.0
     penalty_bound: Any = 20.0
     rule_index: Any = 0
-
-    def policy_params(self) -> PolicyParams:
-        """The subset of leaves the policies read."""
-        return PolicyParams(
-            temperature=self.temperature,
-            sigma=self.sigma,
-            penalty_coef=self.penalty_coef,
-            penalty_bound=self.penalty_bound,
-        )
 
 
 def canonicalize_hparams(hparams: AcerHParams) -> AcerHParams:
@@ -163,7 +149,8 @@ class AcerConfig:
       comp_steps: replay steps per environment step (the length of the masked
         replay scan; ν(t) ≤ comp_steps).
       intensity: the replay-intensity schedule ν(t) (default the linear
-        ramp of ``docs/algorithm.md`` §2 with ``min_capacity = 1000``).
+        ramp of ``docs/algorithm.md`` §2 with ``min_capacity = 1000``; any
+        hashable callable ``(t, comp_steps) -> int32``).
       max_episodes: size of the per-learner episode table.
       num_env_steps: environment steps of ``make_train``'s ``train``.
       step_rule: how θ and ν move given the gradient estimates (default the
@@ -186,7 +173,7 @@ class AcerConfig:
     k_max: int = 41
     k_tail: float = 1e-4
     comp_steps: int = 100
-    intensity: IntensitySchedule = LinearRamp(min_capacity=1000)
+    intensity: LinearRamp = LinearRamp(min_capacity=1000)
     max_episodes: int = 2000
     num_env_steps: int = 100_000
     step_rule: StepRule = DEFAULT_STEP_RULE
@@ -205,13 +192,15 @@ class AcerConfig:
             _check_int(name, getattr(self, name), minimum=0)
         if self.activation not in ACTIVATIONS:
             raise ValueError(
-                f"activation must be one of {ACTIVATIONS}, got {self.activation!r}"
+                f"activation must be one of {tuple(ACTIVATIONS)},"
+                f" got {self.activation!r}"
             )
         if not 0.0 < self.k_tail < 1.0:
             raise ValueError(f"k_tail must lie in (0, 1), got {self.k_tail}")
-        if not isinstance(self.intensity, IntensitySchedule):
+        if not callable(self.intensity):
             raise ValueError(
-                f"intensity must be an IntensitySchedule: {self.intensity}"
+                "intensity must be a callable (t, comp_steps) -> int32, e.g."
+                f" LinearRamp(min_capacity=1000), got {self.intensity!r}"
             )
         if not isinstance(self.step_rule, StepRule):
             raise ValueError(
@@ -235,56 +224,49 @@ class AcerConfig:
                 " use replay_impl='xla'"
             )
         # The kernel compiles one fixed-point variant for both networks.
-        options = ("scaling", "hbar_floor", "increment")
         actor, critic = self.hparams.actor_fixed_point, self.hparams.critic_fixed_point
-        for name in options:
-            if getattr(actor, name) != getattr(critic, name):
+        for name in ("scaling", "hbar_floor", "increment"):
+            a, c = getattr(actor, name), getattr(critic, name)
+            if a != c:
                 raise ValueError(
                     "replay_impl='pallas' needs the same static option for both"
-                    f" fixed-point modules: hparams.actor_fixed_point.{name}="
-                    f"{getattr(actor, name)!r}, hparams.critic_fixed_point.{name}="
-                    f"{getattr(critic, name)!r}"
+                    f" fixed-point modules: hparams.actor_fixed_point.{name}={a!r},"
+                    f" hparams.critic_fixed_point.{name}={c!r}"
                 )
 
     def replace(self, **changes: Any) -> AcerConfig:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
-    @property
-    def window(self) -> int:
-        """W = k_max + 1, the number of tuples one estimate reads."""
-        return self.k_max + 1
 
-
-# (field, lower, upper, lower inclusive, upper inclusive); None = unbounded.
-# The fixed-point modules' leaves are checked by their own class, the
-# mixture rule's ``rule_index`` by that rule.
+# The admissible interval of each leaf (the fixed-point modules' leaves are
+# checked by their own class, the mixture rule's ``rule_index`` by that rule;
+# ``use_fixed_point`` is 0/1).
 _LEAF_RANGES = {
-    "gamma": (0.0, 1.0, True, True),
-    "alpha": (0.0, 1.0, True, True),
-    "rho": (0.0, 1.0, True, False),
-    "b": (1.0, None, False, False),
-    "actor_step_size": (0.0, None, False, False),
-    "critic_step_size": (0.0, None, False, False),
-    "temperature": (0.0, None, False, False),
-    "sigma": (0.0, None, False, False),
-    "penalty_coef": (0.0, None, True, False),
-    "penalty_bound": (0.0, None, True, False),
+    "gamma": "[0, 1]",
+    "alpha": "[0, 1]",
+    "rho": "[0, 1)",
+    "b": "(1, inf)",
+    "actor_step_size": "(0, inf)",
+    "critic_step_size": "(0, inf)",
+    "temperature": "(0, inf)",
+    "sigma": "(0, inf)",
+    "penalty_coef": "[0, inf)",
+    "penalty_bound": "[0, inf)",
+    "use_fixed_point": "{0, 1}",
 }
-_FIXED_POINT_FIELDS = ("actor_fixed_point", "critic_fixed_point")
 
 
 def _check_range(name: str, arr: np.ndarray, value: Any) -> None:
-    lo, hi, lo_inc, hi_inc = _LEAF_RANGES[name]
-    bad = np.zeros(arr.shape, bool)
-    if lo is not None:
-        bad |= (arr < lo) if lo_inc else (arr <= lo)
-    if hi is not None:
-        bad |= (arr > hi) if hi_inc else (arr >= hi)
-    if np.any(bad):
-        lb = ("[" if lo_inc else "(") + f"{lo}"
-        ub = f"{hi if hi is not None else 'inf'}" + ("]" if hi_inc else ")")
-        raise ValueError(f"{name} must lie in {lb}, {ub}, got {value}")
+    interval = _LEAF_RANGES[name]
+    lo, hi = (float(x) for x in interval[1:-1].split(","))
+    if interval[0] == "{":
+        ok = (arr == lo) | (arr == hi)
+    else:
+        ok = (arr >= lo) if interval[0] == "[" else (arr > lo)
+        ok &= (arr <= hi) if interval[-1] == "]" else (arr < hi)
+    if not np.all(ok):
+        raise ValueError(f"{name} must lie in {interval}, got {value}")
 
 
 def _check_fixed_point(name: str, hp: FixedPointHyperParams) -> None:
@@ -313,15 +295,9 @@ def validate_hparams(config: AcerConfig, hparams: AcerHParams) -> None:
     batch must share one shape, and the window must satisfy
     ρ^(k_max+1) < ``config.k_tail`` for every learner.
 
-    Args:
-      config: the static config (for ``k_max``, ``k_tail`` and ``step_rule``).
-      hparams: scalars or ``[B]`` leaves; must be concrete (not traced).
-
-    Returns:
-      None.
-
-    Raises:
-      ValueError: naming the first offending field.
+    ``config`` supplies ``k_max``, ``k_tail`` and ``step_rule``; ``hparams``
+    has scalar or ``[B]`` leaves and must be concrete (not traced). Raises a
+    ``ValueError`` naming the first offending field.
 
     Example:
       >>> import types  # validation reads only k_max, k_tail and step_rule
@@ -344,14 +320,11 @@ def validate_hparams(config: AcerConfig, hparams: AcerHParams) -> None:
         shapes.add(arr.shape)
         if not np.all(np.isfinite(arr)):
             raise ValueError(f"{name} must be finite, got {value}")
-        if name == "use_fixed_point":
-            if not np.all((arr == 0) | (arr == 1)):
-                raise ValueError(f"use_fixed_point must be 0/1 or bool, got {value}")
-        elif name in _LEAF_RANGES:
+        if name in _LEAF_RANGES:
             _check_range(name, arr, value)
     if len(shapes) > 1:
         raise ValueError(f"hparams leaves have different shapes: {sorted(shapes)}")
-    for name in _FIXED_POINT_FIELDS:
+    for name in ("actor_fixed_point", "critic_fixed_point"):
         _check_fixed_point(name, getattr(hparams, name))
     if config.step_rule is not None:
         config.step_rule.validate(hparams)

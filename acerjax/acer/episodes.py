@@ -8,12 +8,13 @@ step-sizes over the episode's steps, β read after each step's replays.
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 from flax import struct
 from jax.typing import ArrayLike
-
-from acerjax.acer.faults import tree_where
+from optax.tree_utils import tree_where
 
 
 @struct.dataclass
@@ -77,13 +78,11 @@ def table_init(size: int) -> EpisodeTable:
 def record_step(
     acc: EpisodeAccumulator,
     table: EpisodeTable,
-    *,
     reward: ArrayLike,
     done: ArrayLike,
     success: ArrayLike,
     step_sizes: tuple[ArrayLike, ArrayLike],
-    use_fixed_point: ArrayLike,
-    constants: tuple[ArrayLike, ArrayLike],
+    hparams: Any,
 ) -> tuple[EpisodeAccumulator, EpisodeTable]:
     """Add one step to the running episode; on ``done`` write its table row.
 
@@ -98,8 +97,8 @@ def record_step(
       done: the episode ended with this step (terminated or truncated).
       success: ``info["success"]`` of this step.
       step_sizes: ``(β_θ, β_ν)`` after this step's replays.
-      use_fixed_point: the learner's rule (bool leaf).
-      constants: ``(β_θ, β_ν)`` of a constant learner.
+      hparams: the learner's ``AcerHParams`` (``use_fixed_point`` and the
+        constants ``actor_step_size``, ``critic_step_size``).
 
     Returns:
       ``(acc, table)``: acc restarted after an episode end; the table row
@@ -118,11 +117,12 @@ def record_step(
         log_critic_step_size=acc.log_critic_step_size + jnp.log(beta_critic),
     )
     n = acc.length.astype(jnp.float32)
+    use_fp = hparams.use_fixed_point
     actor_mean = jnp.where(
-        use_fixed_point, jnp.exp(acc.log_actor_step_size / n), constants[0]
+        use_fp, jnp.exp(acc.log_actor_step_size / n), hparams.actor_step_size
     )
     critic_mean = jnp.where(
-        use_fixed_point, jnp.exp(acc.log_critic_step_size / n), constants[1]
+        use_fp, jnp.exp(acc.log_critic_step_size / n), hparams.critic_step_size
     )
     # An out-of-range index makes the write a no-op: rows change only when done.
     index = jnp.where(done, table.count, table.ret.shape[-1])

@@ -44,7 +44,8 @@ def truncation_from_bits(bits: jax.Array, rho: ArrayLike, k_max: int) -> jax.Arr
       k_max: static clip.
 
     Returns:
-      int32 scalar in ``[0, k_max]``.
+      int32 scalar in ``[0, k_max]``. One draw from a key:
+      ``truncation_from_bits(jax.random.bits(key, (), jnp.uint32), rho, k_max)``.
 
     Example:
       >>> int(truncation_from_bits(jnp.uint32(12345), 0.0, 5))
@@ -59,29 +60,6 @@ def truncation_from_bits(bits: jax.Array, rho: ArrayLike, k_max: int) -> jax.Arr
     u = (top + 1.0) * jnp.float32(2.0**-24)
     k = jnp.floor(jnp.log(u) / jnp.log(jnp.asarray(rho, jnp.float32)))
     return jnp.minimum(k, k_max).astype(jnp.int32)
-
-
-def sample_truncation(key: jax.Array, rho: ArrayLike, k_max: int) -> jax.Array:
-    """Draw K ~ Geom(ρ), P(K = m) = (1 − ρ) ρ^m, clipped at ``k_max``.
-
-    :func:`truncation_from_bits` of one ``jax.random.bits(key)`` draw.
-
-    Args:
-      key: a PRNG key.
-      rho: ρ ∈ [0, 1) (a leaf: may be traced).
-      k_max: static clip.
-
-    Returns:
-      int32 scalar in ``[0, k_max]``.
-
-    Example:
-      >>> int(sample_truncation(jax.random.key(0), 0.0, 5))
-      0
-
-    References:
-      Wawrzyński & Tanwani (2013), eq. (8), footnote 1.
-    """
-    return truncation_from_bits(jax.random.bits(key, (), jnp.uint32), rho, k_max)
 
 
 def prefix_sum(x: ArrayLike) -> jax.Array:
@@ -196,48 +174,6 @@ def accumulate_coefficient(
     )
 
 
-def coefficient_from_log_ratios(
-    rewards: ArrayLike,
-    values: ArrayLike,
-    next_values: ArrayLike,
-    log_ratios: ArrayLike,
-    terminated: ArrayLike,
-    ended: ArrayLike,
-    K: ArrayLike,
-    *,
-    gamma: ArrayLike,
-    alpha: ArrayLike,
-    b: ArrayLike,
-) -> jax.Array:
-    """:func:`randomized_truncated_coefficient` with ratios given as logarithms.
-
-    The whole window as one block of :func:`accumulate_coefficient`.
-
-    Args:
-      rewards, values, next_values, terminated, ended, K, gamma, alpha, b: as
-        in :func:`randomized_truncated_coefficient`.
-      log_ratios: ``[W]``, ln π(a_{i+j}; s_{i+j}, θ) − ln π_{i+j}.
-
-    Returns:
-      z, a float32 scalar (stop-gradient).
-    """
-    acc = accumulate_coefficient(
-        CoefficientSum.empty(),
-        0,
-        rewards,
-        values,
-        next_values,
-        log_ratios,
-        terminated,
-        ended,
-        K,
-        gamma=gamma,
-        alpha=alpha,
-        b=b,
-    )
-    return acc.z
-
-
 def randomized_truncated_coefficient(
     rewards: ArrayLike,
     values: ArrayLike,
@@ -252,6 +188,9 @@ def randomized_truncated_coefficient(
     b: ArrayLike,
 ) -> jax.Array:
     """The scalar z of the randomised truncated estimators over one window.
+
+    The whole window as one block of :func:`accumulate_coefficient` (which
+    takes the ratios as logarithms, the overflow-safe form).
 
     Math:
       z = Σ_{k=0}^{k_end} α^k (r_k + γ (1 − terminated_k) V̄'_k − V̄_k) ·
@@ -284,12 +223,13 @@ def randomized_truncated_coefficient(
     References:
       Wawrzyński & Tanwani (2013), eqs. (8) and (9); Wawrzyński (2009).
     """
-    log_ratios = jnp.log(jnp.asarray(ratios, jnp.float32))
-    return coefficient_from_log_ratios(
+    acc = accumulate_coefficient(
+        CoefficientSum.empty(),
+        0,
         rewards,
         values,
         next_values,
-        log_ratios,
+        jnp.log(jnp.asarray(ratios, jnp.float32)),
         terminated,
         ended,
         K,
@@ -297,3 +237,4 @@ def randomized_truncated_coefficient(
         alpha=alpha,
         b=b,
     )
+    return acc.z

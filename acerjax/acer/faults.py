@@ -84,12 +84,6 @@ def no_nan(tree: Any) -> jax.Array:
     return ok
 
 
-def tree_where(condition: ArrayLike, on_true: Any, on_false: Any) -> Any:
-    """Leafwise ``jnp.where(condition, a, b)`` over two pytrees of one structure."""
-    condition = jnp.asarray(condition, bool)
-    return jax.tree.map(lambda a, b: jnp.where(condition, a, b), on_true, on_false)
-
-
 def update_faults(fault: FaultState, ok: ArrayLike, step: ArrayLike) -> FaultState:
     """Raise the flag (once) when ``ok`` is False; remember the first step."""
     new = ~jnp.asarray(ok, bool) & ~fault.flag

@@ -15,15 +15,17 @@ the ``"logistic"`` option.
 from __future__ import annotations
 
 import dataclasses
-import math
+import functools
 from typing import Any
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
 from jax.typing import ArrayLike
 
-_ACTIVATIONS = {"tanh": jnp.tanh, "logistic": jax.nn.sigmoid}
+ACTIVATIONS = {"tanh": jnp.tanh, "logistic": jax.nn.sigmoid}
 
 
 class MLP(nn.Module):
@@ -46,7 +48,7 @@ class MLP(nn.Module):
         h = nn.Dense(self.hidden, kernel_init=normal, bias_init=normal, name="hidden")(
             x
         )
-        h = _ACTIVATIONS[self.activation](h)
+        h = ACTIVATIONS[self.activation](h)
         zeros = nn.initializers.zeros
         return nn.Dense(self.out, kernel_init=zeros, bias_init=zeros, name="output")(h)
 
@@ -71,93 +73,53 @@ def make_mlp(hidden: int, out: int, activation: str = "tanh") -> MLP:
     References:
       Wawrzyński & Tanwani (2013), Sections 6.1.2 and 6.2.2.
     """
-    if activation not in _ACTIVATIONS:
+    if activation not in ACTIVATIONS:
         raise ValueError(
-            f"activation must be one of {tuple(_ACTIVATIONS)}: {activation}"
+            f"activation must be one of {tuple(ACTIVATIONS)}: {activation}"
         )
     return MLP(hidden=hidden, out=out, activation=activation)
-
-
-@dataclasses.dataclass(frozen=True)
-class FlatLayout:
-    """Where each leaf of a parameter pytree lives in one flat vector ``[P]``.
-
-    A learner keeps each network's parameters as one vector: the gradient
-    estimates and the fixed-point states are then vectors ``[P]`` too, and
-    every whole-state operation (the fixed-point module's reductions and
-    updates, the fault-isolation and masking selects, stacking θ with θ*) is
-    one array operation instead of one per leaf.
-
-    Attributes:
-      treedef: the structure of the (flax) parameter tree.
-      shapes: each leaf's shape, in ``treedef`` order.
-    """
-
-    treedef: Any
-    shapes: tuple[tuple[int, ...], ...]
-
-    @classmethod
-    def of(cls, tree: Any) -> FlatLayout:
-        """The layout of ``tree`` (arrays or ``ShapeDtypeStruct``)."""
-        leaves, treedef = jax.tree.flatten(tree)
-        return cls(treedef=treedef, shapes=tuple(tuple(x.shape) for x in leaves))
-
-    @property
-    def size(self) -> int:
-        """P, the length of the flat vector."""
-        return sum(math.prod(s) for s in self.shapes)
-
-    def ravel(self, tree: Any) -> jax.Array:
-        """``tree -> [P]`` (leaves ravelled and concatenated in treedef order)."""
-        leaves = jax.tree.leaves(tree)
-        return jnp.concatenate([jnp.ravel(x) for x in leaves])
-
-    def unravel(self, flat: jax.Array) -> Any:
-        """``[P] -> tree``: static slices of ``flat``, reshaped."""
-        leaves, start = [], 0
-        for shape in self.shapes:
-            stop = start + math.prod(shape)
-            leaves.append(flat[start:stop].reshape(shape))
-            start = stop
-        return jax.tree.unflatten(self.treedef, leaves)
 
 
 @dataclasses.dataclass(frozen=True)
 class AcerNetworks:
     """Actor μ(s; θ) ``[O] -> [A]`` and critic V̄(s; ν) ``[O] -> []``.
 
-    Each network's parameters are one vector ``[P]`` (:class:`FlatLayout`);
-    ``actor_tree`` / ``critic_tree`` give back the flax trees.
+    Each network's parameters are one vector ``[P]``
+    (``jax.flatten_util.ravel_pytree`` of the flax tree): the gradient
+    estimates and the fixed-point states are then vectors ``[P]`` too, and
+    every whole-state operation (the fixed-point module's reductions, the
+    fault-isolation and masking selects, stacking θ with θ*) is one array
+    operation instead of one per leaf. ``actor_tree`` / ``critic_tree`` give
+    back the flax trees.
     """
 
     actor: MLP
     critic: MLP
     observation_size: int
 
-    def _layouts(self) -> tuple[FlatLayout, FlatLayout]:
-        key = jax.random.key(0)
-        dummy = jax.ShapeDtypeStruct((self.observation_size,), jnp.float32)
-        return (
-            FlatLayout.of(jax.eval_shape(self.actor.init, key, dummy)),
-            FlatLayout.of(jax.eval_shape(self.critic.init, key, dummy)),
-        )
+    def _trees(self, key: jax.Array) -> tuple[Any, Any]:
+        key_actor, key_critic = jax.random.split(key)
+        dummy = jnp.zeros((self.observation_size,), jnp.float32)
+        return self.actor.init(key_actor, dummy), self.critic.init(key_critic, dummy)
+
+    @functools.cached_property
+    def _unravel(self) -> tuple[Any, Any]:
+        shapes = jax.eval_shape(self._trees, jax.random.key(0))
+        zeros = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), shapes)
+        return tuple(ravel_pytree(tree)[1] for tree in zeros)
 
     def init(self, key: jax.Array) -> tuple[jax.Array, jax.Array]:
         """``(θ [P_A], ν [P_C])`` from one key (one split per network)."""
-        key_actor, key_critic = jax.random.split(key)
-        dummy = jnp.zeros((self.observation_size,), jnp.float32)
-        actor = self.actor.init(key_actor, dummy)
-        critic = self.critic.init(key_critic, dummy)
-        actor_layout, critic_layout = self._layouts()
-        return actor_layout.ravel(actor), critic_layout.ravel(critic)
+        actor, critic = self._trees(key)
+        return ravel_pytree(actor)[0], ravel_pytree(critic)[0]
 
     def actor_tree(self, params: jax.Array) -> Any:
         """θ ``[P_A]`` as the flax parameter tree."""
-        return self._layouts()[0].unravel(params)
+        return self._unravel[0](params)
 
     def critic_tree(self, params: jax.Array) -> Any:
         """ν ``[P_C]`` as the flax parameter tree."""
-        return self._layouts()[1].unravel(params)
+        return self._unravel[1](params)
 
     def actor_apply(self, params: jax.Array, obs: ArrayLike) -> jax.Array:
         """μ(s; θ): ``[..., O] -> [..., A]``."""

@@ -5,8 +5,10 @@ share the penalty l(s, θ) = c Σᵢ max{0, |μᵢ| − bound}² that keeps the 
 outputs in range (for the softmax, |μᵢ| ≤ 20 bounds the ratio of the most to
 the least probable action by e⁴ ≈ 54 at τ = 10).
 
-A policy is a static object (it fixes shapes); its numeric parameters come in
-a :class:`PolicyParams` of vmappable leaves.
+A policy is a static object (it fixes shapes); its numeric parameters are
+leaves of the learner's :class:`~acerjax.acer.AcerHParams` (``temperature``,
+``sigma``, ``penalty_coef``, ``penalty_bound``; scalars, or ``[B]`` under
+vmap), which the methods take as ``params``.
 """
 
 from __future__ import annotations
@@ -17,27 +19,9 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-from flax import struct
 from jax.typing import ArrayLike
 
 from acerjax.envs.base import ActionSpace, BoxActions, DiscreteActions
-
-
-@struct.dataclass
-class PolicyParams:
-    """Numeric parameters of the policies (scalars, or ``[B]`` under vmap).
-
-    Attributes:
-      temperature: τ of the softmax actor.
-      sigma: σ of the Gaussian actor.
-      penalty_coef: c of the penalty.
-      penalty_bound: the bound of the penalty.
-    """
-
-    temperature: Any = 10.0
-    sigma: Any = 1.0
-    penalty_coef: Any = 1.0
-    penalty_bound: Any = 20.0
 
 
 def bound_penalty(mu: ArrayLike, coef: ArrayLike, bound: ArrayLike) -> jax.Array:
@@ -76,7 +60,7 @@ class SoftmaxPolicy:
         """Outputs of the actor network."""
         return self.num_actions
 
-    def log_prob(self, mu: ArrayLike, action: ArrayLike, params: PolicyParams):
+    def log_prob(self, mu: ArrayLike, action: ArrayLike, params: Any):
         """ln π(a; s, θ) = μₐ/τ − logsumexp(μ/τ).
 
         Args:
@@ -98,13 +82,13 @@ class SoftmaxPolicy:
         chosen = jnp.arange(logp_all.shape[-1]) == action[..., None]
         return jnp.sum(jnp.where(chosen, logp_all, 0.0), axis=-1)
 
-    def sample(self, key: jax.Array, mu: ArrayLike, params: PolicyParams):
+    def sample(self, key: jax.Array, mu: ArrayLike, params: Any):
         """Draw a ~ π(·; s, θ); returns ``(action int32 [], log_prob [])``."""
         logits = jnp.asarray(mu) / params.temperature
         action = jax.random.categorical(key, logits).astype(jnp.int32)
         return action, self.log_prob(mu, action, params)
 
-    def penalty(self, mu: ArrayLike, params: PolicyParams) -> jax.Array:
+    def penalty(self, mu: ArrayLike, params: Any) -> jax.Array:
         """l(s, θ) = c Σᵢ max{0, |μᵢ| − bound}² (paper: c = 1, bound = 20)."""
         return bound_penalty(mu, params.penalty_coef, params.penalty_bound)
 
@@ -136,7 +120,7 @@ class GaussianPolicy:
         """Outputs of the actor network."""
         return self.dim
 
-    def log_prob(self, mu: ArrayLike, action: ArrayLike, params: PolicyParams):
+    def log_prob(self, mu: ArrayLike, action: ArrayLike, params: Any):
         """ln N(a; μ, σ²I) = −Σ(a − μ)²/(2σ²) − A ln σ − (A/2) ln 2π.
 
         Args:
@@ -153,13 +137,13 @@ class GaussianPolicy:
             jnp.log(sigma) + 0.5 * math.log(2.0 * math.pi)
         )
 
-    def sample(self, key: jax.Array, mu: ArrayLike, params: PolicyParams):
+    def sample(self, key: jax.Array, mu: ArrayLike, params: Any):
         """Draw a ~ N(μ, σ²I); returns ``(action [A], log_density [])``."""
         mu = jnp.asarray(mu)
         action = mu + params.sigma * jax.random.normal(key, mu.shape, mu.dtype)
         return action, self.log_prob(mu, action, params)
 
-    def penalty(self, mu: ArrayLike, params: PolicyParams) -> jax.Array:
+    def penalty(self, mu: ArrayLike, params: Any) -> jax.Array:
         """l(s, θ) = c Σᵢ max{0, |μᵢ| − bound}² (paper: c = 10⁻³, bound = 30)."""
         return bound_penalty(mu, params.penalty_coef, params.penalty_bound)
 

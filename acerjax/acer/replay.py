@@ -24,6 +24,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 from jax.typing import ArrayLike
 
@@ -76,37 +77,30 @@ class TransitionLayout:
         return 2 * self.observation_size + self.action_size + 4
 
     def pack(self, t: Transition) -> jax.Array:
-        """``Transition`` (unbatched) → ``[D]`` float32 row."""
-        f = jnp.float32
+        """``Transition`` (unbatched) → ``[D]`` float32 row (fields in order)."""
         return jnp.concatenate(
-            [
-                jnp.asarray(t.obs, f).reshape(self.observation_size),
-                jnp.asarray(t.action, f).reshape(self.action_size),
-                jnp.asarray(t.log_prob, f).reshape(1),
-                jnp.asarray(t.reward, f).reshape(1),
-                jnp.asarray(t.next_obs, f).reshape(self.observation_size),
-                jnp.asarray(t.terminated, f).reshape(1),
-                jnp.asarray(t.truncated, f).reshape(1),
-            ]
+            [jnp.asarray(x, jnp.float32).reshape(-1) for x in jax.tree.leaves(t)]
         )
 
     def unpack(self, rows: jax.Array) -> Transition:
         """``[..., D]`` rows → ``Transition`` with leading ``[...]``."""
         o, a = self.observation_size, self.action_size
         lead = rows.shape[:-1]
-        action = rows[..., o : o + a]
+        obs, action, log_prob, reward, next_obs, terminated, truncated = jnp.split(
+            rows, np.cumsum([o, a, 1, 1, o, 1]), axis=-1
+        )
         if self.discrete:
             action = action[..., 0].astype(jnp.int32)
         else:
             action = action.reshape(*lead, *self.action_shape)
         return Transition(
-            obs=rows[..., :o],
+            obs=obs,
             action=action,
-            log_prob=rows[..., o + a],
-            reward=rows[..., o + a + 1],
-            next_obs=rows[..., o + a + 2 : 2 * o + a + 2],
-            terminated=rows[..., 2 * o + a + 2] > 0.5,
-            truncated=rows[..., 2 * o + a + 3] > 0.5,
+            log_prob=log_prob[..., 0],
+            reward=reward[..., 0],
+            next_obs=next_obs,
+            terminated=terminated[..., 0] > 0.5,
+            truncated=truncated[..., 0] > 0.5,
         )
 
 
@@ -199,31 +193,14 @@ def offset_from_bits(buffer: ReplayBuffer, bits: jax.Array) -> jax.Array:
       bits: a uint32 scalar of random bits.
 
     Returns:
-      int32 scalar i.
+      int32 scalar i. One draw from a key:
+      ``offset_from_bits(buffer, jax.random.bits(key, (), jnp.uint32))``.
 
     References:
       Wawrzyński & Tanwani (2013), Algorithm 2 line 5, Algorithm 4 line 7.
     """
     size = jnp.maximum(buffer.size, 1).astype(jnp.uint32)
     return (jnp.asarray(bits, jnp.uint32) % size).astype(jnp.int32)
-
-
-def sample_offset(buffer: ReplayBuffer, key: jax.Array) -> jax.Array:
-    """Draw i uniformly among the stored tuples (logical offset from the oldest).
-
-    :func:`offset_from_bits` of one ``jax.random.bits(key)`` draw.
-
-    Args:
-      buffer: the database.
-      key: a PRNG key.
-
-    Returns:
-      int32 scalar i.
-
-    References:
-      Wawrzyński & Tanwani (2013), Algorithm 2 line 5, Algorithm 4 line 7.
-    """
-    return offset_from_bits(buffer, jax.random.bits(key, (), jnp.uint32))
 
 
 @struct.dataclass
@@ -248,7 +225,7 @@ def read_window(buffer: ReplayBuffer, offset: ArrayLike, length: int) -> Window:
     Args:
       buffer: the database.
       offset: int32 logical offset u of the first tuple (from
-        :func:`sample_offset`).
+        :func:`offset_from_bits`).
       length: static W.
 
     Returns:

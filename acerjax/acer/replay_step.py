@@ -8,15 +8,10 @@ same (i, K), forms
 
 where θ' is the actor after its update (actor first, Algorithm 4 lines 8–11),
 θ* and ν* the anchors of the two fixed-point modules, φ̂ = ∇ ln π(aᵢ; sᵢ, ·) z
-and ψ̂ = ∇V̄(sᵢ; ·) z (eqs. 8, 9). A fixed-point learner hands (g, g*) to its
-``acerjax.optim.fixed_point`` module; a constant learner takes θ − β g and
-ignores g*. With the default step rule (:class:`~acerjax.acer.step_rules.
-FixedPointRule`) that choice is a numeric leaf per learner
-(``use_fixed_point``): both updates are computed and one is selected with
-``jnp.where``, so fixed-point and constant learners share one vmapped
-program. An :class:`~acerjax.acer.step_rules.OptaxRule` (Adam, prodigy, …)
-needs no anchor: each network is evaluated at θ alone and g goes to the optax
-method.
+and ψ̂ = ∇V̄(sᵢ; ·) z (eqs. 8, 9). The step rule
+(:mod:`acerjax.acer.step_rules`) moves θ and ν: by default the fixed-point
+module with (g, g*) or θ − β g, per learner; an optax rule needs no anchor,
+so each network is evaluated at θ alone.
 
 **The window, as far as it counts.** z sums over the tuples i, i+1, … up to
 K (and the first episode end), at most K_max + 1 of them; K has mean
@@ -40,8 +35,8 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import optax
 from flax import struct
+from optax.tree_utils import tree_where
 
 from acerjax.acer.config import AcerHParams
 from acerjax.acer.estimators import (
@@ -49,7 +44,6 @@ from acerjax.acer.estimators import (
     accumulate_coefficient,
     truncation_from_bits,
 )
-from acerjax.acer.faults import tree_where
 from acerjax.acer.networks import AcerNetworks
 from acerjax.acer.policies import Policy
 from acerjax.acer.replay import ReplayBuffer, Window, offset_from_bits, read_window
@@ -99,29 +93,6 @@ class ReplayInfo:
     active: jax.Array
 
 
-def make_optimizers(
-    hparams: AcerHParams, rule: StepRule = DEFAULT_STEP_RULE
-) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:
-    """The actor's and the critic's transforms of ``rule``.
-
-    By default the two fixed-point modules (Algorithm 4, lines 2–3) with
-    ``hparams.actor_fixed_point`` / ``critic_fixed_point``; for an
-    ``OptaxRule`` its optax method with learning rate ``actor_step_size`` /
-    ``critic_step_size``.
-
-    Args:
-      hparams: one learner's leaves (may be traced).
-      rule: the step rule (:mod:`acerjax.acer.step_rules`).
-
-    Returns:
-      ``(actor_tx, critic_tx)``.
-
-    References:
-      Wawrzyński & Tanwani (2013), Algorithm 4; ``docs/fixed_point.md`` §2–3.
-    """
-    return rule.transforms(hparams)
-
-
 def agent_init(
     networks: AcerNetworks,
     key: jax.Array,
@@ -136,26 +107,13 @@ def agent_init(
     ``tx.init(ν₀)``.
     """
     actor_params, critic_params = networks.init(key)
-    actor_tx, critic_tx = make_optimizers(hparams, rule)
+    actor_tx, critic_tx = rule.transforms(hparams)
     return AgentState(
         actor_params=actor_params,
         critic_params=critic_params,
         actor_opt=actor_tx.init(actor_params),
         critic_opt=critic_tx.init(critic_params),
     )
-
-
-def current_step_sizes(
-    agent: AgentState, hparams: AcerHParams, rule: StepRule = DEFAULT_STEP_RULE
-) -> tuple[jax.Array, jax.Array]:
-    """``(β_θ, β_ν)`` in use, for metrics.
-
-    Default rule: the fixed-point estimates or the constants (per
-    ``use_fixed_point``). ``OptaxRule``: the learning-rate leaves
-    ``actor_step_size`` / ``critic_step_size`` (the factor the optax method
-    was built with, not its internal adaptive step).
-    """
-    return rule.step_sizes(agent.actor_opt, agent.critic_opt, hparams)
 
 
 def replay_bits(key: jax.Array, num_steps: int | None = None) -> jax.Array:
@@ -193,34 +151,9 @@ class ReplayStepSpec:
     def __post_init__(self):
         if not isinstance(self.step_rule, StepRule):
             raise ValueError(f"step_rule must be a StepRule, got {self.step_rule!r}")
-        if isinstance(self.window_block, bool) or not isinstance(
-            self.window_block, int
-        ):
-            raise ValueError(f"window_block must be an int, got {self.window_block!r}")
-        if self.window_block < 1:
-            raise ValueError(f"window_block must be >= 1, got {self.window_block}")
-
-
-def _over_window(block: int, truncation: jax.Array, add_block, acc, extra):
-    """Blocks ``add_block(start, acc, extra)`` at start = 0, B, 2B, … while they count.
-
-    Stops after the block that holds row K or an episode end (``acc.alive``
-    false). Under ``vmap`` the loop runs until every learner is done; a
-    learner that is done keeps its carry.
-    """
-
-    def more_rows(carry):
-        start, acc, _ = carry
-        return (start <= truncation) & acc.alive
-
-    def next_block(carry):
-        start, acc, extra = carry
-        return (start + block, *add_block(start, acc, extra))
-
-    _, acc, extra = jax.lax.while_loop(
-        more_rows, next_block, (jnp.int32(0), acc, extra)
-    )
-    return acc, extra
+        block = self.window_block
+        if isinstance(block, bool) or not isinstance(block, int) or block < 1:
+            raise ValueError(f"window_block must be an int >= 1, got {block!r}")
 
 
 def window_rows(
@@ -236,8 +169,48 @@ def window_rows(
     return read_window(buffer, offset, -(-(spec.k_max + 1) // block) * block)
 
 
-def _block(window: Window, start: jax.Array, block: int) -> Window:
-    return jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, start, block), window)
+def _sum_over_window(spec, window, truncation, hparams, terms, shape, extra):
+    """z of eqs. (8)–(9), ``shape`` of them, summed block by block while rows count.
+
+    ``terms(start, rows, extra) -> (log_ratios, values, next_values, extra)``
+    evaluates the networks on the block of rows ``start … start + B − 1``.
+    Blocks at start = 0, B, 2B, … run in a ``lax.while_loop`` that stops
+    after the block holding row K or an episode end (``acc.alive`` false).
+    Under ``vmap`` the loop runs until every learner is done; a learner that
+    is done keeps its carry.
+    """
+    block = spec.window_block
+
+    def more_rows(carry):
+        start, acc, _ = carry
+        return (start <= truncation) & acc.alive
+
+    def next_block(carry):
+        start, acc, extra = carry
+        rows = jax.tree.map(
+            lambda x: jax.lax.dynamic_slice_in_dim(x, start, block), window
+        )
+        log_ratios, values, next_values, extra = terms(start, rows, extra)
+        tr = rows.transition
+        acc = accumulate_coefficient(
+            acc,
+            start,
+            tr.reward,
+            values,
+            next_values,
+            log_ratios,
+            tr.terminated,
+            rows.ended,
+            truncation,
+            gamma=hparams.gamma,
+            alpha=hparams.alpha,
+            b=hparams.b,
+        )
+        return start + block, acc, extra
+
+    carry = (jnp.int32(0), CoefficientSum.empty(shape), extra)
+    _, acc, extra = jax.lax.while_loop(more_rows, next_block, carry)
+    return acc.z, extra
 
 
 def actor_coefficient(
@@ -272,38 +245,21 @@ def actor_coefficient(
       critic point for the rows read (R = K_max + 1 rounded up to blocks;
       rows not read are 0). z is a constant for the gradients.
     """
-    nets, policy, block = spec.networks, spec.policy, spec.window_block
-    pp = hparams.policy_params()
-    num_rows = window.ended.shape[0]
+    nets, policy = spec.networks, spec.policy
 
-    def add_block(start, acc, values):
-        rows = _block(window, start, block)
+    def terms(start, rows, values):
         tr = rows.transition
         mu = jax.vmap(nets.actor_apply, in_axes=(0, None))(thetas, tr.obs)
-        log_ratios = policy.log_prob(mu, tr.action, pp) - tr.log_prob  # [p_a, B]
+        log_ratios = policy.log_prob(mu, tr.action, hparams) - tr.log_prob  # [p_a, B]
         states = jnp.concatenate([tr.obs, tr.next_obs], axis=0)  # [2B, O]
         v = jax.vmap(nets.critic_apply, in_axes=(0, None))(nus, states)
-        v = v.reshape(nus.shape[0], 2, block)  # [p_c, s | s′, B]
-        acc = accumulate_coefficient(
-            acc,
-            start,
-            tr.reward,
-            v[0, 0],
-            v[0, 1],
-            log_ratios,
-            tr.terminated,
-            rows.ended,
-            truncation,
-            gamma=hparams.gamma,
-            alpha=hparams.alpha,
-            b=hparams.b,
-        )
-        return acc, jax.lax.dynamic_update_slice(values, v, (0, 0, start))
+        v = v.reshape(nus.shape[0], 2, spec.window_block)  # [p_c, s | s′, B]
+        values = jax.lax.dynamic_update_slice(values, v, (0, 0, start))
+        return log_ratios, v[0, 0], v[0, 1], values
 
-    acc = CoefficientSum.empty((thetas.shape[0],))
-    values = jnp.zeros((nus.shape[0], 2, num_rows), jnp.float32)
-    acc, values = _over_window(block, truncation, add_block, acc, values)
-    return acc.z, values
+    values = jnp.zeros((nus.shape[0], 2, window.ended.shape[0]), jnp.float32)
+    shape = (thetas.shape[0],)
+    return _sum_over_window(spec, window, truncation, hparams, terms, shape, values)
 
 
 def critic_coefficient(
@@ -330,34 +286,18 @@ def critic_coefficient(
     Returns:
       ``[p_c]`` coefficients (constants for the gradients).
     """
-    nets, policy, block = spec.networks, spec.policy, spec.window_block
-    pp = hparams.policy_params()
+    nets, policy = spec.networks, spec.policy
 
-    def add_block(start, acc, _):
-        rows = _block(window, start, block)
+    def terms(start, rows, _):
         tr = rows.transition
         mu = nets.actor_apply(theta, tr.obs)
-        log_ratios = policy.log_prob(mu, tr.action, pp) - tr.log_prob  # [B]
-        v = jax.lax.dynamic_slice_in_dim(values, start, block, axis=2)
-        acc = accumulate_coefficient(
-            acc,
-            start,
-            tr.reward,
-            v[:, 0],
-            v[:, 1],
-            log_ratios,
-            tr.terminated,
-            rows.ended,
-            truncation,
-            gamma=hparams.gamma,
-            alpha=hparams.alpha,
-            b=hparams.b,
-        )
-        return acc, None
+        log_ratios = policy.log_prob(mu, tr.action, hparams) - tr.log_prob  # [B]
+        v = jax.lax.dynamic_slice_in_dim(values, start, spec.window_block, axis=2)
+        return log_ratios, v[:, 0], v[:, 1], None
 
-    acc = CoefficientSum.empty((values.shape[0],))
-    acc, _ = _over_window(block, truncation, add_block, acc, None)
-    return acc.z
+    shape = (values.shape[0],)
+    z, _ = _sum_over_window(spec, window, truncation, hparams, terms, shape, None)
+    return z
 
 
 def make_replay_step(
@@ -373,20 +313,12 @@ def make_replay_step(
       ν ← FP_LOOP(g*, g) or ν − β_ν g,  g = −∇V̄(sᵢ; ν) z(θ', ν)
       with z the randomised truncated coefficient (eqs. 8, 9).
 
-    Args:
-      spec: static networks, policy, K_max, step rule.
-
     Returns:
       ``replay_step``; for one learner (unbatched): ``agent`` an
       :class:`AgentState`, ``buffer`` its database, ``bits`` its random
       bits ``uint32[2]`` (:func:`replay_bits`: index i, then K),
       ``active`` a bool scalar (False ⇒ the agent is returned bit-identical),
       ``hparams`` scalar leaves. ``vmap`` it for a batch of learners.
-
-    Example (as ``tests/acer/test_acer_replay_step.py`` runs it)::
-
-      step = jax.jit(make_replay_step(spec))
-      agent, info = step(agent, buffer, replay_bits(key), jnp.bool_(True), hparams)
 
     References:
       Wawrzyński & Tanwani (2013), Algorithm 2 lines 4–10, Algorithm 4 lines
@@ -396,17 +328,15 @@ def make_replay_step(
 
     def points(params, opt_state):
         """``[p, P]``: the current point, then the anchor if the rule has one."""
-        if rule.has_anchor:
-            return jnp.stack([params, rule.anchor(opt_state)])
-        return params[None]
+        anchor = rule.anchor(opt_state)
+        return params[None] if anchor is None else jnp.stack([params, anchor])
 
     def split_points(grads):
         """``(g, g*)`` from ``[p, P]`` gradients (g* None without an anchor)."""
-        return (grads[0], grads[1]) if rule.has_anchor else (grads[0], None)
+        return grads[0], (grads[1] if len(grads) > 1 else None)
 
     def replay_step(agent, buffer, bits, active, hparams):
-        pp = hparams.policy_params()
-        actor_tx, critic_tx = make_optimizers(hparams, rule)
+        actor_tx, critic_tx = rule.transforms(hparams)
 
         # --- Line 7: draw i, and K ~ Geom(ρ) for all four estimates (eq. 8).
         offset = offset_from_bits(buffer, bits[0])
@@ -426,7 +356,7 @@ def make_replay_step(
         # one-state forward (z is a constant).
         def actor_at_sample(theta):
             mu = nets.actor_apply(theta, s_i)
-            return policy.log_prob(mu, a_i, pp), policy.penalty(mu, pp)
+            return policy.log_prob(mu, a_i, hparams), policy.penalty(mu, hparams)
 
         _, actor_vjp = jax.vjp(jax.vmap(actor_at_sample), thetas)
         (actor_grads,) = actor_vjp((-z_actor, jnp.ones_like(z_actor)))

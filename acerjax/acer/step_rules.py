@@ -1,29 +1,21 @@
 """Step rules: how a replay step moves θ and ν once it has their gradients.
 
-A replay step forms, for the sampled tuple i (see
-:mod:`acerjax.acer.replay_step`),
-
-    actor:  g = −∇ ln π(aᵢ; sᵢ, θ) z + ∇l(sᵢ, θ)
-    critic: g = −∇V̄(sᵢ; ν) z
-
-and hands g — actor first, then critic with the updated actor — to the
-learner's *step rule*, a static frozen dataclass chosen by
-:attr:`acerjax.acer.AcerConfig.step_rule`:
+A replay step (:mod:`acerjax.acer.replay_step`) hands the actor's gradient g,
+then the critic's (with the updated actor), to the learner's *step rule*, a
+static frozen dataclass chosen by :attr:`acerjax.acer.AcerConfig.step_rule`:
 
 * :class:`FixedPointRule` (default): the paper's two rules, chosen per
-  learner by the numeric leaf ``use_fixed_point``: the fixed-point module
-  (Algorithm 4, which also needs g* at the anchor θ*) or constant SGD
-  θ − βg (Algorithm 2). Both are computed and one is selected, so both
-  kinds of learner share one vmapped program.
-* :class:`OptaxRule`: any optax transform from :data:`OPTAX_METHODS`, built
-  with the learner's ``actor_step_size`` / ``critic_step_size`` leaf as its
-  learning rate, so a learning-rate grid is one vmapped program. It has no
-  anchor: the replay step evaluates the networks at θ and ν only.
+  learner by the leaf ``use_fixed_point``: the fixed-point module (Algorithm
+  4, which also needs g* at the anchor θ*) or constant SGD θ − βg (Algorithm
+  2). Both are computed and one is selected, so both kinds of learner share
+  one vmapped program.
+* :class:`OptaxRule`: an optax method from :data:`OPTAX_METHODS` with the
+  learner's ``actor_step_size`` / ``critic_step_size`` leaf as its learning
+  rate (a learning-rate grid is one vmapped program). No anchor: the replay
+  step evaluates the networks at θ and ν only.
 * :class:`OptaxMixtureRule`: several optax methods in one program, chosen per
-  learner by the numeric leaf ``rule_index``; every method's update is
-  computed and the learner's own is selected, as ``FixedPointRule`` does
-  for its two rules. On a GPU a replay step is launch-bound, so one program
-  of all methods × seeds costs about what one method's program does.
+  learner by the leaf ``rule_index`` (every method's update is computed and
+  the learner's own selected).
 
 The rule owns its state (``AgentState.actor_opt`` / ``critic_opt``); the
 learner reads it only through the rule's methods (step-sizes for metrics,
@@ -36,15 +28,17 @@ import abc
 import dataclasses
 import types
 from collections.abc import Callable, Mapping
-from typing import Any, ClassVar, NamedTuple
+from dataclasses import fields
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from optax.tree_utils import tree_where
 
-from acerjax.acer.faults import all_finite, no_nan, tree_where
-from acerjax.optim import FixedPointHyperParams, fixed_point
+from acerjax.acer.faults import all_finite, no_nan
+from acerjax.optim import fixed_point
 
 # The rules read a learner's ``acerjax.acer.AcerHParams`` (defined in
 # config.py, which imports this module) only through its attributes.
@@ -54,25 +48,14 @@ Transform = optax.GradientTransformation | optax.GradientTransformationExtraArgs
 
 
 class StepRule(abc.ABC):
-    """Base class of the step rules (subclasses are frozen dataclasses).
-
-    Attributes:
-      has_anchor: the rule needs g* at an anchor point (``anchor(state)``) for
-        the same sample; if False the replay step skips the second point.
-    """
-
-    has_anchor: ClassVar[bool]
+    """Base class of the step rules (subclasses are frozen dataclasses)."""
 
     @abc.abstractmethod
     def transforms(self, hparams: AcerHParams) -> tuple[Transform, Transform]:
         """``(actor_tx, critic_tx)`` for one learner's (maybe traced) leaves."""
 
     def validate(self, hparams: AcerHParams) -> None:
-        """Check, on the host, the (possibly batched) leaves only this rule reads.
-
-        Raises:
-          ValueError: naming the field.
-        """
+        """Check on the host the (batched) leaves only this rule reads (ValueError)."""
         del hparams
 
     @abc.abstractmethod
@@ -89,8 +72,12 @@ class StepRule(abc.ABC):
         """One step of one network: ``(new_params, new_opt_state)``."""
 
     def anchor(self, opt_state: Any) -> Any:
-        """The anchor point of an anchored rule (θ* or ν*)."""
-        raise NotImplementedError(f"{type(self).__name__} has no anchor")
+        """The anchor θ* (or ν*) where the rule needs g* for the same sample.
+
+        None (the default): the rule has no anchor, and the replay step
+        evaluates each network at the current point only.
+        """
+        del opt_state
 
     @abc.abstractmethod
     def step_sizes(
@@ -125,21 +112,17 @@ class FixedPointRule(StepRule):
     The state is a :class:`acerjax.optim.FixedPointState` for every learner
     (constant learners carry one too, so all learners share one structure).
 
-    Example:
-      >>> FixedPointRule().has_anchor
-      True
-
     References:
       Wawrzyński & Tanwani (2013), Algorithm 2 lines 4–10, Algorithm 4 lines
       2–3 and 6–12.
     """
 
-    has_anchor: ClassVar[bool] = True
-
     def transforms(self, hparams):
-        return (
-            _fixed_point_transform(hparams.actor_fixed_point),
-            _fixed_point_transform(hparams.critic_fixed_point),
+        def transform(hp):
+            return fixed_point(**{f.name: getattr(hp, f.name) for f in fields(hp)})
+
+        return transform(hparams.actor_fixed_point), transform(
+            hparams.critic_fixed_point
         )
 
     def update(
@@ -174,11 +157,6 @@ class FixedPointRule(StepRule):
 
     def halvings(self, opt_state):
         return opt_state.num_halvings
-
-
-def _fixed_point_transform(hp: FixedPointHyperParams) -> Transform:
-    """:func:`acerjax.optim.fixed_point` with the hyperparameters ``hp``."""
-    return fixed_point(**{f.name: getattr(hp, f.name) for f in dataclasses.fields(hp)})
 
 
 class OptaxMethod(NamedTuple):
@@ -230,8 +208,6 @@ OPTAX_METHODS: Mapping[str, OptaxMethod] = types.MappingProxyType(
 class _OptaxStep(StepRule):
     """What the optax-based rules share: θ ← θ + u, lr leaves as step-sizes."""
 
-    has_anchor: ClassVar[bool] = False
-
     def update(
         self, tx, params, opt_state, grads, grads_at_anchor, step_size, use_fixed_point
     ):
@@ -257,25 +233,19 @@ class OptaxRule(_OptaxStep):
     Math:
       (u, s) ← tx.update(g, s, θ), θ ← θ + u, with
       tx = ``OPTAX_METHODS[name].make(actor_step_size)`` for the actor and
-      ``make(critic_step_size)`` for the critic; g as in Algorithm 2 (the
-      constant rule's gradient). ``use_fixed_point`` and the fixed-point
-      hyperparameters are ignored. No anchor: one point per network per replay step.
+      ``make(critic_step_size)`` for the critic; g as in Algorithm 2.
+      ``use_fixed_point`` and the fixed-point hyperparameters are ignored.
 
-    The learner reports the learning-rate leaves as its step-sizes
-    (``train/actor_step_size`` …), zero halvings, and, for schedule-free
-    methods, acts with the evaluation parameters x
-    (``optax.contrib.schedule_free_eval_params``) while the gradients are
-    taken at the iterate y, as schedule-free prescribes.
+    The learner reports the learning-rate leaves as its step-sizes, zero
+    halvings, and, for schedule-free methods, acts with the evaluation
+    parameters x while the gradients are taken at the iterate y.
 
     Attributes:
       name: a key of :data:`OPTAX_METHODS`.
 
     Example:
       >>> from acerjax.acer import AcerHParams
-      >>> rule = OptaxRule("adam")
-      >>> rule.has_anchor
-      False
-      >>> actor_tx, critic_tx = rule.transforms(AcerHParams())
+      >>> actor_tx, critic_tx = OptaxRule("adam").transforms(AcerHParams())
       >>> OptaxRule("adamw")
       Traceback (most recent call last):
       ...
@@ -288,7 +258,6 @@ class OptaxRule(_OptaxStep):
     """
 
     name: str
-    has_anchor: ClassVar[bool] = False
 
     def __post_init__(self):
         if not isinstance(self.name, str) or self.name not in OPTAX_METHODS:
@@ -335,12 +304,8 @@ def optax_mixture(
     would diverge on this learner's gradients never leaves a NaN behind
     (``jnp.where`` selects, it does not mix).
 
-    Args:
-      transforms: the candidate methods (each built for this learner).
-      index: the chosen method, an integer (float32 leaves are rounded).
-
-    Returns:
-      An ``optax.GradientTransformation`` with state :class:`MixtureState`.
+    ``transforms`` are built for this learner; ``index`` is an integer
+    (float32 leaves are rounded). The state is a :class:`MixtureState`.
     """
 
     def init(params):
@@ -385,9 +350,6 @@ class OptaxMixtureRule(_OptaxStep):
       names: the methods, keys of :data:`OPTAX_METHODS`, no repeats.
 
     Example:
-      >>> rule = OptaxMixtureRule(("adam", "dog"))
-      >>> rule.has_anchor
-      False
       >>> OptaxMixtureRule(("adam", "adam"))
       Traceback (most recent call last):
       ...
@@ -395,7 +357,6 @@ class OptaxMixtureRule(_OptaxStep):
     """
 
     names: tuple[str, ...]
-    has_anchor: ClassVar[bool] = False
 
     def __post_init__(self):
         if not isinstance(self.names, tuple) or not self.names:

@@ -34,6 +34,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 from flax import struct
+from optax.tree_utils import tree_where
 
 from acerjax.acer.config import (
     AcerConfig,
@@ -52,7 +53,6 @@ from acerjax.acer.faults import (
     FaultState,
     all_finite,
     fault_init,
-    tree_where,
     update_faults,
 )
 from acerjax.acer.networks import AcerNetworks, make_acer_networks
@@ -68,11 +68,9 @@ from acerjax.acer.replay_step import (
     AgentState,
     ReplayStepSpec,
     agent_init,
-    current_step_sizes,
     make_replay_step,
     replay_bits,
 )
-from acerjax.envs.base import Environment
 from acerjax.envs.wrappers import LEARNER_AXIS, AutoResetWrapper
 
 Metrics = dict[str, jax.Array]
@@ -107,10 +105,6 @@ class LearnerState:
     fault: FaultState
 
 
-def _is_traced(tree: Any) -> bool:
-    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(tree))
-
-
 @dataclasses.dataclass(frozen=True)
 class Learner:
     """Pure pieces of the ACER learner for chunked, checkpointed runs.
@@ -138,18 +132,12 @@ class Learner:
     ) -> LearnerState:
         """A fresh learner: random θ₀, ν₀, FP_INITIALIZE, empty database, reset env.
 
-        Concrete ``hparams`` are validated here; traced ones (under
-        ``vmap``/``jit``) cannot be, so call :meth:`validate` first.
-
-        Args:
-          key: a typed PRNG key (``jax.random.key``).
-          hparams: scalar leaves (one learner).
-          env_params: environment parameters (default ``env.default_params``).
-
-        Returns:
-          :class:`LearnerState`.
+        ``key`` is a typed PRNG key, ``hparams`` one learner's scalar leaves,
+        ``env_params`` default ``env.default_params``. Concrete ``hparams``
+        are validated here; traced ones (under ``vmap``/``jit``) cannot be,
+        so call :meth:`validate` first.
         """
-        if not _is_traced(hparams):
+        if not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(hparams)):
             validate_hparams(self.config, hparams)
         hparams = canonicalize_hparams(hparams)
         if env_params is None:
@@ -181,15 +169,9 @@ class Learner:
     def run(
         self, state: LearnerState, hparams: AcerHParams, num_steps: int
     ) -> tuple[LearnerState, Metrics]:
-        """``num_steps`` environment steps (a ``lax.scan`` of ``env_step``).
+        """``num_steps`` (static) environment steps: a ``lax.scan`` of ``env_step``.
 
-        Args:
-          state: one learner's carry.
-          hparams: scalar leaves (one learner).
-          num_steps: static number of environment steps.
-
-        Returns:
-          ``(state, metrics)``, metrics as in :meth:`metrics`.
+        Returns ``(state, metrics)``, metrics as in :meth:`metrics`.
         """
         hparams = canonicalize_hparams(hparams)
         env_step = functools.partial(self.env_step, hparams=hparams)
@@ -211,41 +193,31 @@ class Learner:
         """
         return jax.jit(jax.vmap(self.init))
 
-    def jit_batched_run(self, num_steps: int, *, donate: bool = False) -> Callable:
+    def jit_batched_run(self, num_steps: int) -> Callable:
         """``jit(vmap(run))`` over a leading learner axis, ``num_steps`` fixed.
 
-        Args:
-          num_steps: static number of environment steps per call.
-          donate: donate the state's buffers (useful on GPU for the database).
-
-        Returns:
-          ``f(states [B], hparams [B]) -> (states [B], metrics [B])``; build
-          it once and reuse it (each call of this method makes a new one).
+        Returns ``f(states [B], hparams [B]) -> (states [B], metrics [B])``;
+        build it once and reuse it (each call of this method makes a new one).
         """
         # The axis name lets the auto-reset skip its reset on steps where no
         # learner of the batch ended an episode (AutoResetWrapper).
         run = jax.vmap(
             functools.partial(self.run, num_steps=num_steps), axis_name=LEARNER_AXIS
         )
-        return jax.jit(run, donate_argnums=(0,) if donate else ())
-
-    # ------------------------------------------------------------------
-    # Scan bodies.
-    # ------------------------------------------------------------------
+        return jax.jit(run)
 
     def env_step(self, state: LearnerState, hparams: AcerHParams) -> LearnerState:
         """Act, step the environment, replay ν(t) times, register the tuple."""
         cfg, policy, nets = self.config, self.policy, self.networks
         key = jax.random.fold_in(state.key, state.steps)
         key_act, key_env, key_replay = jax.random.split(key, 3)
-        pp = hparams.policy_params()
 
         # --- act with the current θ (Alg. 4 lines 4–5; a schedule-free step
         # rule acts with its evaluation point x instead).
         rule = cfg.step_rule
         acting = rule.acting_params(state.agent.actor_params, state.agent.actor_opt)
         mu = nets.actor_apply(acting, state.obs)
-        action, log_prob = policy.sample(key_act, mu, pp)
+        action, log_prob = policy.sample(key_act, mu, hparams)
         obs, env_state, reward, terminated, truncated, info = self.env.step(
             key_env, state.env_state, policy.env_action(action), state.env_params
         )
@@ -270,7 +242,16 @@ class Learner:
             truncated=jnp.asarray(truncated, bool),
         )
         done = transition.terminated | transition.truncated
-        episode, table = self._record(state, agent, hparams, reward, done, info)
+        step_sizes = rule.step_sizes(agent.actor_opt, agent.critic_opt, hparams)
+        episode, table = record_step(
+            state.episode,
+            state.table,
+            reward,
+            done,
+            info["success"],
+            step_sizes,
+            hparams,
+        )
 
         # --- fault isolation: commit only finite steps of unflagged learners.
         # The step rule judges its own states (the fixed-point state may hold
@@ -366,19 +347,6 @@ class Learner:
             interpret=jax.default_backend() != "gpu",
         )
 
-    def _record(self, state, agent, hparams, reward, done, info):
-        """Accumulate the episode; on its end write row ``count`` of the table."""
-        return record_step(
-            state.episode,
-            state.table,
-            reward=reward,
-            done=done,
-            success=info["success"],
-            step_sizes=current_step_sizes(agent, hparams, self.config.step_rule),
-            use_fixed_point=hparams.use_fixed_point,
-            constants=(hparams.actor_step_size, hparams.critic_step_size),
-        )
-
     def metrics(self, state: LearnerState, hparams: AcerHParams) -> Metrics:
         """``/``-namespaced metrics of one learner (episode table and summaries).
 
@@ -390,7 +358,10 @@ class Learner:
         """
         hparams = canonicalize_hparams(hparams)
         rule = self.config.step_rule
-        beta_actor, beta_critic = current_step_sizes(state.agent, hparams, rule)
+        agent = state.agent
+        beta_actor, beta_critic = rule.step_sizes(
+            agent.actor_opt, agent.critic_opt, hparams
+        )
         table = state.table
         return {
             "episode/return": table.ret,
@@ -410,35 +381,19 @@ class Learner:
         }
 
 
-def make_learner(config: AcerConfig, env: Environment | None = None) -> Learner:
-    """The pure learner pieces for ``config`` (``env`` defaults to ``config.env``).
-
-    Args:
-      config: a validated :class:`AcerConfig`.
-      env: overrides ``config.env`` (must have the same spaces).
+def make_learner(config: AcerConfig) -> Learner:
+    """The pure learner pieces for ``config``: networks, policy, replay step.
 
     Returns:
       A :class:`Learner` with ``init(key, hparams) -> LearnerState`` and
       ``run(state, hparams, num_steps) -> (state, metrics)``, both pure and
-      jit/vmap-able (``num_steps`` static).
-
-    Example (as ``tests/acer/test_acer_train.py`` runs it)::
-
-      learner = make_learner(config)
-      hparams, names = hparam_grid(config.hparams, [1e-2, 1e-3], num_seeds=10)
-      learner.validate(hparams)
-      keys = jax.random.split(jax.random.key(0), len(names))
-      states = learner.jit_batched_init()(keys, hparams)
-      run = learner.jit_batched_run(1000)
-      for _ in range(num_chunks):  # checkpoint `states` between chunks
-          states, metrics = run(states, hparams)
+      jit/vmap-able (``num_steps`` static); ``docs/api.md`` runs a chunked
+      sweep with it.
 
     References:
       Wawrzyński & Tanwani (2013), Algorithms 2 and 4.
     """
-    env = config.env if env is None else env
-    if not isinstance(env, Environment):
-        raise ValueError(f"env must be an acerjax Environment, got {env!r}")
+    env = config.env
     policy = make_policy(env.action_space)
     networks = make_acer_networks(
         env.observation_size,
@@ -447,12 +402,7 @@ def make_learner(config: AcerConfig, env: Environment | None = None) -> Learner:
         critic_hidden=config.critic_hidden,
         activation=config.activation,
     )
-    spec = ReplayStepSpec(
-        networks=networks,
-        policy=policy,
-        k_max=config.k_max,
-        step_rule=config.step_rule,
-    )
+    spec = ReplayStepSpec(networks, policy, config.k_max, config.step_rule)
     return Learner(
         config=config,
         env=AutoResetWrapper(env),
@@ -471,19 +421,6 @@ def make_train(config: AcerConfig) -> Callable[..., tuple[LearnerState, Metrics]
     hparams [B])`` (validate the batch first with ``validate_hparams``; the
     axis name is optional: it lets the auto-reset skip resets on steps where
     no learner's episode ended).
-
-    Args:
-      config: a validated :class:`AcerConfig`.
-
-    Returns:
-      ``train``.
-
-    Example (as ``tests/acer/test_acer_train.py`` runs it)::
-
-      train = make_train(config)
-      hparams, names = hparam_grid(config.hparams, [1e-2, 1e-3], num_seeds=10)
-      keys = jax.random.split(jax.random.key(0), len(names))
-      state, metrics = jax.jit(jax.vmap(train, axis_name="learners"))(keys, hparams)
 
     References:
       Wawrzyński & Tanwani (2013), Algorithms 2 and 4.

@@ -7,7 +7,7 @@ from acerjax.envs.wrappers import AutoResetState, AutoResetWrapper
 # The MJX half-cheetah lives in ``acerjax.envs.cheetah`` and is not imported
 # here: it needs the optional ``mjx`` extra, and importing it loads
 # MuJoCo/MJX/Brax (seconds). Without the extra, importing it raises an
-# ImportError that names ``pip install 'acerjax[mjx]'`` (acerjax._extras).
+# ImportError that names ``pip install 'acerjax[mjx]'``.
 __all__ = [
     "AutoResetState",
     "AutoResetWrapper",

@@ -44,9 +44,16 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import mujoco
 from flax import struct
-from mujoco import mjx
+
+try:
+    import mujoco
+    from mujoco import mjx
+except ImportError as err:
+    raise ImportError(
+        "the MJX half-cheetah (acerjax.envs.cheetah) needs the optional mjx"
+        " extra: pip install 'acerjax[mjx]'"
+    ) from err
 
 from acerjax.envs.base import BoxActions, Environment
 from acerjax.envs.cheetah_c import CEngine

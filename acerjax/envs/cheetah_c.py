@@ -24,8 +24,15 @@ import concurrent.futures
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
+
+try:
+    import mujoco
+except ImportError as err:
+    raise ImportError(
+        "the half-cheetah's C engine (acerjax.envs.cheetah_c) needs the optional"
+        " mjx extra: pip install 'acerjax[mjx]'"
+    ) from err
 
 # MuJoCo's checks for a blown-up state (mj_checkPos/Vel/Acc).
 _BLOWUP_WARNINGS = (

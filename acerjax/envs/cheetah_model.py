@@ -14,7 +14,13 @@ thigh, shin and foot hinges. Actuators: motors on the six leg hinges, gears
 
 from __future__ import annotations
 
-import mujoco
+try:
+    import mujoco
+except ImportError as err:
+    raise ImportError(
+        "the half-cheetah model (acerjax.envs.cheetah_model) needs the optional"
+        " mjx extra: pip install 'acerjax[mjx]'"
+    ) from err
 
 HALF_CHEETAH_XML = """\
 <mujoco model="cheetah">

@@ -36,11 +36,18 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-from brax import envs as brax_envs
-from brax.training.agents.ppo import networks as ppo_networks
-from brax.training.agents.ppo import train as ppo_train
-from brax.training.agents.sac import networks as sac_networks
-from brax.training.agents.sac import train as sac_train
+
+try:
+    from brax import envs as brax_envs
+    from brax.training.agents.ppo import networks as ppo_networks
+    from brax.training.agents.ppo import train as ppo_train
+    from brax.training.agents.sac import networks as sac_networks
+    from brax.training.agents.sac import train as sac_train
+except ImportError as err:
+    raise ImportError(
+        "the Brax peers (acerjax.peers) need the optional mjx extra:"
+        " pip install 'acerjax[mjx]'"
+    ) from err
 
 from acerjax.peers.compat import install_device_put_replicated
 

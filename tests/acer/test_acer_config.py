@@ -9,7 +9,6 @@ from toy_envs import CountingEnv, PointMass
 from acerjax.acer import (
     AcerConfig,
     AcerHParams,
-    ConstantIntensity,
     LinearRamp,
     half_cheetah_preset,
     hparam_grid,
@@ -167,7 +166,8 @@ def test_linear_ramp_matches_the_formula():
     # exact integers.
     want = [(100 * min(t, 1000)) // 1000 for t in ts]
     assert got.tolist() == want
-    assert int(ConstantIntensity()(0, 7)) == 0 and int(ConstantIntensity()(5, 7)) == 7
+    # min_capacity = 1: all comp_steps replays once the database holds a tuple.
+    assert int(LinearRamp(1)(0, 7)) == 0 and int(LinearRamp(1)(5, 7)) == 7
 
 
 @pytest.mark.parametrize("terminate", [True, False])

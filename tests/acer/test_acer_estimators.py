@@ -15,10 +15,11 @@ import pytest
 from acer_reference import coefficient_loop
 
 from acerjax.acer import (
-    coefficient_from_log_ratios,
+    CoefficientSum,
+    accumulate_coefficient,
     k_max_for_tail,
     randomized_truncated_coefficient,
-    sample_truncation,
+    truncation_from_bits,
 )
 
 W = 6
@@ -132,7 +133,9 @@ def test_log_ratio_form_is_overflow_safe():
     # inf · 0 = NaN; the log form gives the exact weight min(e^0, b) = 1.
     win = _window(6)
     log_ratios = np.array([200.0, -200.0, 0.0, 0.0, 0.0, 0.0], np.float32)
-    z = coefficient_from_log_ratios(
+    z = accumulate_coefficient(
+        CoefficientSum.empty(),
+        0,
         win["rewards"],
         win["values"],
         win["next_values"],
@@ -143,7 +146,7 @@ def test_log_ratio_form_is_overflow_safe():
         gamma=0.9,
         alpha=0.8,
         b=2.0,
-    )
+    ).z
     d = win["rewards"] + 0.9 * win["next_values"] - win["values"]
     assert float(z) == pytest.approx(float(d[0] * 2.0 + 0.8 * d[1] * 1.0), rel=1e-5)
 
@@ -167,10 +170,14 @@ def test_coefficient_is_a_constant_for_gradients():
     assert np.all(np.asarray(grad) == 0.0)
 
 
+def _draw_truncation(key, rho, k_max):
+    return truncation_from_bits(jax.random.bits(key, (), jnp.uint32), rho, k_max)
+
+
 def test_truncation_distribution_is_geometric():
     rho, n = 0.8, 20_000
     keys = jax.random.split(jax.random.key(0), n)
-    k = np.asarray(jax.vmap(lambda key: sample_truncation(key, rho, 41))(keys))
+    k = np.asarray(jax.vmap(lambda key: _draw_truncation(key, rho, 41))(keys))
     assert k.min() >= 0 and k.max() <= 41
     for m in range(6):
         p = (1 - rho) * rho**m  # P(K = m), footnote 1 of the paper
@@ -183,10 +190,10 @@ def test_truncation_distribution_is_geometric():
 def test_truncation_clip_collects_the_tail():
     rho, n, k_max = 0.9, 20_000, 3
     keys = jax.random.split(jax.random.key(1), n)
-    k = np.asarray(jax.vmap(lambda key: sample_truncation(key, rho, k_max))(keys))
+    k = np.asarray(jax.vmap(lambda key: _draw_truncation(key, rho, k_max))(keys))
     p = rho**k_max  # P(K ≥ 3) = ρ³, all mapped to 3
     assert abs(np.mean(k == k_max) - p) < 4 * math.sqrt(p * (1 - p) / n)
-    assert np.all(np.asarray(sample_truncation(jax.random.key(2), 0.0, 5)) == 0)
+    assert np.all(np.asarray(_draw_truncation(jax.random.key(2), 0.0, 5)) == 0)
 
 
 @pytest.mark.parametrize("rho", [0.5, 0.8, 0.9, 0.95])

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from acerjax.acer import (
+    AcerHParams,
     GaussianPolicy,
-    PolicyParams,
     SoftmaxPolicy,
     make_acer_networks,
     make_mlp,
@@ -60,7 +60,7 @@ def test_softmax_log_prob_gradient_finite_differences(activation):
             lambda x: x.astype(jnp.float64), _random_params(net, jax.random.key(0), 3)
         )
         obs = jnp.array([0.3, -1.2, 0.7], jnp.float64)
-        pp = PolicyParams(temperature=2.0)
+        pp = AcerHParams(temperature=2.0)
         fn = lambda p: policy.log_prob(net.apply(p, obs), 2, pp)  # noqa: E731
         assert fn(params).dtype == jnp.float64
         _fd_check(fn, params)
@@ -75,7 +75,7 @@ def test_gaussian_log_prob_gradient_finite_differences():
         )
         obs = jnp.array([0.5, 0.1, -0.4], jnp.float64)
         action = jnp.array([0.2, -0.9], jnp.float64)
-        pp = PolicyParams(sigma=0.4)
+        pp = AcerHParams(sigma=0.4)
         fn = lambda p: policy.log_prob(net.apply(p, obs), action, pp)  # noqa: E731
         _fd_check(fn, params)
 
@@ -89,7 +89,7 @@ def test_penalty_gradient_finite_differences():
             _random_params(net, jax.random.key(2), 2),
         )
         obs = jnp.array([1.0, -1.0], jnp.float64)
-        pp = PolicyParams(penalty_coef=1.0, penalty_bound=20.0)
+        pp = AcerHParams(penalty_coef=1.0, penalty_bound=20.0)
         fn = lambda p: policy.penalty(net.apply(p, obs), pp)  # noqa: E731
         assert float(fn(params)) > 0.0
         _fd_check(fn, params)
@@ -99,7 +99,7 @@ def test_closed_form_mean_gradients():
     mu = jnp.array([1.0, -2.0, 0.5])
     tau = 10.0
     g = jax.grad(
-        lambda m: SoftmaxPolicy(3).log_prob(m, 0, PolicyParams(temperature=tau))
+        lambda m: SoftmaxPolicy(3).log_prob(m, 0, AcerHParams(temperature=tau))
     )(mu)
     p = np.exp(np.asarray(mu) / tau)
     p /= p.sum()
@@ -108,7 +108,7 @@ def test_closed_form_mean_gradients():
     a = jnp.array([0.3, 0.1, -0.2])
     sigma = 0.25
     g = jax.grad(
-        lambda m: GaussianPolicy(3, -1.0, 1.0).log_prob(m, a, PolicyParams(sigma=sigma))
+        lambda m: GaussianPolicy(3, -1.0, 1.0).log_prob(m, a, AcerHParams(sigma=sigma))
     )(mu)
     np.testing.assert_allclose(
         g, (np.asarray(a) - np.asarray(mu)) / sigma**2, rtol=1e-6
@@ -117,7 +117,7 @@ def test_closed_form_mean_gradients():
 
 def test_log_probs_normalise():
     # Softmax: Σ_a π(a) = 1. Gaussian: ln N at the mean = −A (ln σ + ½ ln 2π).
-    pp = PolicyParams(temperature=3.0, sigma=0.5)
+    pp = AcerHParams(temperature=3.0, sigma=0.5)
     mu = jnp.array([4.0, -1.0, 2.0])
     total = sum(float(jnp.exp(SoftmaxPolicy(3).log_prob(mu, a, pp))) for a in range(3))
     assert total == pytest.approx(1.0, abs=1e-6)
@@ -128,7 +128,7 @@ def test_log_probs_normalise():
 
 
 def test_sampling_matches_the_distribution():
-    pp = PolicyParams(temperature=1.0, sigma=0.3)
+    pp = AcerHParams(temperature=1.0, sigma=0.3)
     keys = jax.random.split(jax.random.key(3), 20_000)
     mu = jnp.array([0.0, 1.0, 2.0])
     a, lp = jax.vmap(lambda k: SoftmaxPolicy(3).sample(k, mu, pp))(keys)
@@ -192,7 +192,7 @@ def test_logistic_activation_option():
 def test_softmax_log_prob_is_the_chosen_log_softmax_without_a_scatter():
     # The one-hot select gives take_along_axis's values bit for bit, and its
     # gradient is elementwise: no scatter kernel in the compiled backward.
-    policy, pp = SoftmaxPolicy(6), PolicyParams()
+    policy, pp = SoftmaxPolicy(6), AcerHParams()
     mu = jax.random.normal(jax.random.key(0), (4, 42, 6)) * 30.0
     actions = jax.random.randint(jax.random.key(1), (4, 42), 0, 6)
     logp_all = jax.nn.log_softmax(mu / pp.temperature, axis=-1)

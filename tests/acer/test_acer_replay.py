@@ -17,8 +17,8 @@ from acerjax.acer import (
     TransitionLayout,
     buffer_add,
     buffer_init,
+    offset_from_bits,
     read_window,
-    sample_offset,
 )
 
 N, W = 5, 4
@@ -104,7 +104,7 @@ def test_episode_ends_are_flagged():
 @functools.cache
 def _sampler(length):
     def draw(buf, key):
-        u = sample_offset(buf, key)
+        u = offset_from_bits(buf, jax.random.bits(key, (), jnp.uint32))
         return u, read_window(buf, u, length)
 
     return jax.jit(jax.vmap(draw, in_axes=(None, 0)))

@@ -137,7 +137,7 @@ def _fixed_point(state, params, g, g_star, hp):
 
 
 def _reference_step(policy, nets, hp, agent, tuples, offset, K):
-    pp = hp.policy_params()
+    pp = hp
     win = tuples[offset : offset + W]
     n = len(win)
     ended = [bool(t.terminated or t.truncated) for t in win]

@@ -40,7 +40,6 @@ from acerjax.acer import (
     agent_init,
     canonicalize_hparams,
     make_learner,
-    make_optimizers,
     make_replay_step,
     replay_bits,
     stack_hparams,
@@ -87,7 +86,7 @@ def _agent(nets, hp, key, rule):
     agent = agent_init(nets, key, hp, rule)
     actor = _perturbed(agent.actor_params, jax.random.key(11))
     critic = _perturbed(agent.critic_params, jax.random.key(12))
-    actor_tx, critic_tx = make_optimizers(hp, rule)
+    actor_tx, critic_tx = rule.transforms(hp)
     return agent.replace(
         actor_params=actor,
         critic_params=critic,
@@ -98,7 +97,7 @@ def _agent(nets, hp, key, rule):
 
 def _reference_optax_step(policy, nets, hp, name, agent, tuples, offset, K):
     """One replay step of an optax rule, re-implemented (module docstring)."""
-    pp = hp.policy_params()
+    pp = hp
     win = tuples[offset : offset + W]
     ended = [bool(t.terminated or t.truncated) for t in win]
     ended[-1] = ended[-1] or offset + len(win) == len(tuples)  # newest tuple

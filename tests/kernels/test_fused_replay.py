@@ -32,7 +32,6 @@ from acerjax.acer import (
     buffer_init,
     canonicalize_hparams,
     make_acer_networks,
-    make_optimizers,
     make_policy,
     make_replay_step,
     replay_bits,
@@ -133,7 +132,7 @@ def _agents(nets, hp):
         critic = jax.tree.map(
             lambda x: x + 0.5 * jax.random.normal(k_c, x.shape), agent.critic_params
         )
-        actor_tx, critic_tx = make_optimizers(h)
+        actor_tx, critic_tx = FixedPointRule().transforms(h)
         return agent.replace(
             actor_params=actor,
             critic_params=critic,
