@@ -15,16 +15,8 @@ from acerjax.acer.estimators import (
 )
 from acerjax.acer.faults import FaultState, all_finite
 from acerjax.acer.intensity import LinearRamp
-from acerjax.acer.networks import (
-    AcerNetworks,
-    make_acer_networks,
-    make_mlp,
-)
-from acerjax.acer.policies import (
-    GaussianPolicy,
-    SoftmaxPolicy,
-    make_policy,
-)
+from acerjax.acer.networks import AcerNetworks, make_acer_networks, make_mlp
+from acerjax.acer.policies import GaussianPolicy, SoftmaxPolicy, make_policy
 from acerjax.acer.presets import half_cheetah_preset, octopus_preset
 from acerjax.acer.replay import (
     ReplayBuffer,

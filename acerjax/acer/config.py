@@ -1,18 +1,11 @@
 """Typed configs of the ACER learner: static structure apart from vmappable leaves.
 
-Two objects describe a learner, rejax-style:
-
-* :class:`AcerConfig` — a frozen dataclass of *static* fields: everything that
-  fixes shapes or loop lengths (environment, network widths, buffer size,
-  ``k_max``, ``comp_steps``, the replay-intensity schedule, the size of the
-  episode table). Changing one of them compiles a new program.
-* :class:`AcerHParams` — a ``flax.struct.dataclass`` of numeric leaves (γ,
-  α, ρ, b, step-sizes, ``use_fixed_point``, σ, …), with the hyperparameters
-  of the actor's and the critic's fixed-point modules as two
-  :class:`acerjax.optim.FixedPointHyperParams`. A batch of settings is an
-  ``AcerHParams`` whose leaves have a leading ``[B]`` axis, so a sweep over
-  seeds *and* settings — fixed-point learners and constant-step-size
-  learners mixed — is one ``jit(vmap(...))`` call.
+Two objects describe a learner, rejax-style: :class:`AcerConfig`, a frozen
+dataclass of *static* fields (whatever fixes shapes or loop lengths; changing
+one compiles a new program), and :class:`AcerHParams`, numeric leaves. A batch
+of settings is an ``AcerHParams`` whose leaves have a leading ``[B]`` axis, so
+a sweep over seeds *and* settings — fixed-point learners and constant-step-size
+learners mixed — is one ``jit(vmap(...))`` call.
 
 Both are validated on the host before anything compiles; a bad value raises a
 ``ValueError`` naming the field. The paper's settings are in

@@ -197,17 +197,13 @@ def randomized_truncated_coefficient(
       min{Π_{j≤k} ratio_j, b},  k_end = min(K, first k with ended_k, W − 1).
 
     Args:
-      rewards: ``[W]``, r_{i+j} (index 0 = the sampled tuple i).
-      values: ``[W]``, V̄(s_{i+j}; ν).
-      next_values: ``[W]``, V̄(s_{i+j+1}; ν) of the true next state.
+      rewards, values, next_values: ``[W]``, r_{i+j}, V̄(s_{i+j}; ν) and
+        V̄(s_{i+j+1}; ν) of the true next state (index 0 = the sampled tuple i).
       ratios: ``[W]``, π(a_{i+j}; s_{i+j}, θ) / π_{i+j}.
       terminated: ``[W]`` bool, s_{i+j+1} is terminal (its value counts as 0).
       ended: ``[W]`` bool, the trajectory cannot continue after j (terminal,
         time-limit cut, newest tuple in the database).
-      K: int scalar, the drawn truncation.
-      gamma: γ.
-      alpha: α.
-      b: the bound b > 1 of the truncated importance weights.
+      K, gamma, alpha, b: the drawn truncation, γ, α, the bound b > 1.
 
     Returns:
       z, a float32 scalar, constant for the gradients (stop-gradient).

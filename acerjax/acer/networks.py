@@ -54,15 +54,7 @@ class MLP(nn.Module):
 
 
 def make_mlp(hidden: int, out: int, activation: str = "tanh") -> MLP:
-    """The one perceptron factory used by actor and critic.
-
-    Args:
-      hidden: hidden units (N_A or N_C).
-      out: outputs (actions for the actor, 1 for the critic).
-      activation: ``"tanh"`` or ``"logistic"``.
-
-    Returns:
-      An :class:`MLP` module.
+    """The one perceptron factory used by actor and critic (``hidden`` = N_A or N_C).
 
     Example:
       >>> net = make_mlp(4, 2)
@@ -138,17 +130,10 @@ def make_acer_networks(
     critic_hidden: int,
     activation: str = "tanh",
 ) -> AcerNetworks:
-    """Actor and critic perceptrons from the one :func:`make_mlp` factory.
+    """Actor ``[O] -> [A]`` (N_A hidden units) and critic ``[O] -> []`` (N_C).
 
-    Args:
-      observation_size: O.
-      action_size: A, outputs of the actor (actions or action dimensions).
-      actor_hidden: N_A.
-      critic_hidden: N_C.
-      activation: ``"tanh"`` or ``"logistic"``.
-
-    Returns:
-      :class:`AcerNetworks`.
+    ``action_size`` A is the actor's outputs: actions (softmax) or action
+    dimensions (Gaussian).
 
     Example:
       >>> nets = make_acer_networks(3, 2, actor_hidden=4, critic_hidden=5)

@@ -59,17 +59,10 @@ def hparam_grid(
 ) -> tuple[AcerHParams, list[str]]:
     """The paper's sweep: fixed point and constant β_θ = β_ν = β for each β.
 
-    Settings are setting-major: learner ``s * num_seeds + k`` is seed k of
-    setting s.
-
-    Args:
-      base: the shared hyperparameters.
-      constant_step_sizes: the constant step-sizes (actor = critic).
-      include_fixed_point: put the fixed-point setting first.
-      num_seeds: repeat each setting this many times.
-
-    Returns:
-      ``(hparams [S * num_seeds], names)`` with one name per learner.
+    Returns ``(hparams [S * num_seeds], names)``, one name per learner, the
+    fixed-point setting first (if ``include_fixed_point``), all settings
+    sharing ``base``'s other leaves; setting-major: learner
+    ``s * num_seeds + k`` is seed k of setting s.
 
     Example:
       >>> hp, names = hparam_grid(AcerHParams(), [1e-2, 1e-3], num_seeds=2)

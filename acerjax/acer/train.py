@@ -49,12 +49,7 @@ from acerjax.acer.episodes import (
     record_step,
     table_init,
 )
-from acerjax.acer.faults import (
-    FaultState,
-    all_finite,
-    fault_init,
-    update_faults,
-)
+from acerjax.acer.faults import FaultState, all_finite, fault_init, update_faults
 from acerjax.acer.networks import AcerNetworks, make_acer_networks
 from acerjax.acer.policies import Policy, make_policy
 from acerjax.acer.replay import (
