@@ -1,11 +1,13 @@
 """Two runs of one sweep, setting by setting: are the final-stage returns alike?
 
-    python experiments/compare_runs.py BEFORE.csv AFTER.csv [--episodes 20 30]
+    python experiments/compare_runs.py --before A.csv [A2.csv ...] \
+        --after B.csv [B2.csv ...] [--episodes 20 30]
 
-Reads two ``<name>_curves.csv`` files (``experiments/octopus.py`` writes them)
-and, for every setting in both, compares the returns of the episodes in
-``[first, last)`` (default: the last 10 episodes every learner finished in
-both runs) with two-sample tests:
+Reads ``<name>_curves.csv`` files (``experiments/octopus.py`` writes them; the
+seeds of several files of one side are pooled as independent runs) and, for
+every setting on both sides, compares the returns of the episodes in
+``[first, last)`` (default: the last 10 episodes every learner finished)
+with two-sample tests:
 
 * Welch's t on the per-seed mean returns (the seeds are independent runs);
 * Welch's t, a permutation test of the difference of means (20 000
@@ -26,15 +28,19 @@ import numpy as np
 from scipy import stats
 
 
-def read_returns(path: pathlib.Path) -> dict[str, dict[int, dict[int, float]]]:
-    """``{setting: {seed: {episode: return}}}``; a rewound row's last copy wins."""
-    out: dict[str, dict[int, dict[int, float]]] = {}
-    with path.open(newline="") as f:
-        for row in csv.DictReader(f):
-            seeds = out.setdefault(row["setting"], {})
-            seeds.setdefault(int(row["seed"]), {})[int(row["episode"])] = float(
-                row["return"]
-            )
+def read_returns(paths: list[pathlib.Path]) -> dict[str, dict[str, dict[int, float]]]:
+    """``{setting: {run: {episode: return}}}``, run = ``file:seed``.
+
+    A row written twice (a resumed run rewinds its CSV) keeps its last copy.
+    """
+    out: dict[str, dict[str, dict[int, float]]] = {}
+    for i, path in enumerate(paths):
+        with path.open(newline="") as f:
+            for row in csv.DictReader(f):
+                run = out.setdefault(row["setting"], {}).setdefault(
+                    f"{i}:{row['seed']}", {}
+                )
+                run[int(row["episode"])] = float(row["return"])
     return out
 
 
@@ -84,8 +90,10 @@ def compare(before, after, first: int, last: int) -> list[str]:
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("before", type=pathlib.Path, help="curves CSV of the first run")
-    p.add_argument("after", type=pathlib.Path, help="curves CSV of the second run")
+    for side in ("before", "after"):
+        p.add_argument(
+            f"--{side}", type=pathlib.Path, nargs="+", required=True, help="CSVs"
+        )
     p.add_argument(
         "--episodes",
         nargs=2,

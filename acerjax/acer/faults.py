@@ -51,12 +51,7 @@ def all_finite(tree: Any) -> jax.Array:
     Math:
       x · 0 = 0 for finite x and NaN for ±inf/NaN, so Σ_leaves Σ (x · 0) is
       finite iff every entry is; one fused reduction per leaf, no overflow.
-
-    Args:
-      tree: any pytree (integer and boolean leaves are ignored).
-
-    Returns:
-      bool scalar.
+      Integer and boolean leaves are ignored.
 
     Example:
       >>> bool(all_finite({"a": jnp.ones(3), "b": jnp.array([1.0, jnp.inf])}))

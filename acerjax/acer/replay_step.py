@@ -277,14 +277,9 @@ def critic_coefficient(
     ratios of ``theta`` and the critic's values that
     :func:`actor_coefficient` computed.
 
-    Args:
-      spec, window, truncation, hparams: as for
-        :func:`actor_coefficient`.
-      theta: ``[P_A]``, the updated actor θ'.
-      values: ``[p_c, 2, R]`` from :func:`actor_coefficient`.
-
-    Returns:
-      ``[p_c]`` coefficients (constants for the gradients).
+    ``theta`` ``[P_A]`` is the updated actor θ', ``values`` ``[p_c, 2, R]``
+    come from :func:`actor_coefficient`; the other arguments are as there.
+    Returns ``[p_c]`` coefficients (constants for the gradients).
     """
     nets, policy = spec.networks, spec.policy
 

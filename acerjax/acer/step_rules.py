@@ -78,6 +78,7 @@ class StepRule(abc.ABC):
         evaluates each network at the current point only.
         """
         del opt_state
+        return None
 
     @abc.abstractmethod
     def step_sizes(
@@ -118,12 +119,8 @@ class FixedPointRule(StepRule):
     """
 
     def transforms(self, hparams):
-        def transform(hp):
-            return fixed_point(**{f.name: getattr(hp, f.name) for f in fields(hp)})
-
-        return transform(hparams.actor_fixed_point), transform(
-            hparams.critic_fixed_point
-        )
+        actor, critic = hparams.actor_fixed_point, hparams.critic_fixed_point
+        return _fixed_point_transform(actor), _fixed_point_transform(critic)
 
     def update(
         self, tx, params, opt_state, grads, grads_at_anchor, step_size, use_fixed_point
@@ -159,6 +156,11 @@ class FixedPointRule(StepRule):
         return opt_state.num_halvings
 
 
+def _fixed_point_transform(hp: Any) -> Transform:
+    """:func:`acerjax.optim.fixed_point` with a ``FixedPointHyperParams``' fields."""
+    return fixed_point(**{f.name: getattr(hp, f.name) for f in fields(hp)})
+
+
 class OptaxMethod(NamedTuple):
     """One entry of :data:`OPTAX_METHODS`.
 
@@ -177,10 +179,6 @@ class OptaxMethod(NamedTuple):
     eval_params: Callable[[Any, Any], Any] | None = None
 
 
-def _mechanize_sgd(learning_rate):
-    return optax.contrib.mechanize(optax.sgd(learning_rate))
-
-
 _SCHEDULE_FREE_EVAL = optax.contrib.schedule_free_eval_params
 
 OPTAX_METHODS: Mapping[str, OptaxMethod] = types.MappingProxyType(
@@ -192,7 +190,9 @@ OPTAX_METHODS: Mapping[str, OptaxMethod] = types.MappingProxyType(
         "dog": OptaxMethod(optax.contrib.dog, 1.0),
         # Mechanic learns the scale of its base optimizer's steps; its docs use
         # base learning rate 1.
-        "mechanize_sgd": OptaxMethod(_mechanize_sgd, 1.0),
+        "mechanize_sgd": OptaxMethod(
+            lambda lr: optax.contrib.mechanize(optax.sgd(lr)), 1.0
+        ),
         # Schedule-free: y (gradients) differs from x (evaluation), which acts.
         "schedule_free_sgd": OptaxMethod(
             optax.contrib.schedule_free_sgd, 1.0, _SCHEDULE_FREE_EVAL

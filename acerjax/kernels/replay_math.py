@@ -13,7 +13,7 @@ output layer is a row, ``w2 [1, H]``, ``b2 [1, 1]``.
 
 References:
   Wawrzyński & Tanwani (2013), eqs. (8), (9), Algorithm 3; the reference
-  implementations ``acerjax.acer.estimators.coefficient_from_log_ratios``
+  implementations ``acerjax.acer.estimators.accumulate_coefficient``
   and ``acerjax.optim.fixed_point.fixed_point_step``.
 """
 
