@@ -15,6 +15,7 @@ Both are validated on the host before anything compiles; a bad value raises a
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -166,7 +167,7 @@ class AcerConfig:
     k_max: int = 41
     k_tail: float = 1e-4
     comp_steps: int = 100
-    intensity: LinearRamp = LinearRamp(min_capacity=1000)
+    intensity: Callable[..., jax.Array] = LinearRamp(min_capacity=1000)
     max_episodes: int = 2000
     num_env_steps: int = 100_000
     step_rule: StepRule = DEFAULT_STEP_RULE
