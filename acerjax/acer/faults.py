@@ -51,12 +51,7 @@ def all_finite(tree: Any) -> jax.Array:
     Math:
       x · 0 = 0 for finite x and NaN for ±inf/NaN, so Σ_leaves Σ (x · 0) is
       finite iff every entry is; one fused reduction per leaf, no overflow.
-
-    Args:
-      tree: any pytree (integer and boolean leaves are ignored).
-
-    Returns:
-      bool scalar.
+      Integer and boolean leaves are ignored.
 
     Example:
       >>> bool(all_finite({"a": jnp.ones(3), "b": jnp.array([1.0, jnp.inf])}))
@@ -82,12 +77,6 @@ def no_nan(tree: Any) -> jax.Array:
     for x in _float_leaves(tree):
         ok = ok & ~jnp.any(jnp.isnan(x))
     return ok
-
-
-def tree_where(condition: ArrayLike, on_true: Any, on_false: Any) -> Any:
-    """Leafwise ``jnp.where(condition, a, b)`` over two pytrees of one structure."""
-    condition = jnp.asarray(condition, bool)
-    return jax.tree.map(lambda a, b: jnp.where(condition, a, b), on_true, on_false)
 
 
 def update_faults(fault: FaultState, ok: ArrayLike, step: ArrayLike) -> FaultState:

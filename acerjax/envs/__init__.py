@@ -14,7 +14,7 @@ from acerjax.envs.wrappers import AutoResetState, AutoResetWrapper
 # ``acerjax.envs.cheetah`` and is not imported here: it needs the optional
 # ``mjx`` extra, and importing it loads MuJoCo/MJX/Brax (seconds). Without
 # the extra, importing it raises an ImportError that names
-# ``pip install 'acerjax[mjx]'`` (acerjax._extras).
+# ``pip install 'acerjax[mjx]'``.
 __all__ = [
     "AutoResetState",
     "AutoResetWrapper",

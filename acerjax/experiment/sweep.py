@@ -2,36 +2,19 @@
 
 Fixed point and every constant step-size, ``seeds`` runs each, are one batch
 of learners (``acerjax.acer.hparam_grid``) advanced together by one jitted
-``vmap``ped chunk of environment steps. After each chunk the whole carry is
-checkpointed (:func:`~acerjax.experiment.runner.run_chunks`) and the episodes
-the chunk finished are appended to ``curves.csv``; rerunning the same command
-resumes. The run ends when every learner has finished ``episodes`` episodes
-(octopus) or after ``env_steps`` steps (half-cheetah).
+``vmap``ped chunk of environment steps, sharded over every device (padded
+with copies of the last learner, dropped from every output;
+``docs/scaling.md``). Seed ``k`` of every setting starts from the same key
+(common random numbers). After each chunk the carry is checkpointed and the
+episodes the chunk finished go to ``{name}_curves.csv`` (with several
+processes, each logs its own learners to ``{name}_curves.p{k}.csv``, merged
+at the end); rerunning the same command resumes. The run ends when every
+learner has finished ``episodes`` episodes, or after ``env_steps`` steps.
 
-Seed ``k`` of every setting starts from the same key, so settings differ only
-in their step-size rule (common random numbers), and different seeds differ.
-
-The learner axis is sharded over every device (:mod:`acerjax.experiment.sharding`):
-the batch is padded to a multiple of the device count with copies of the last
-learner, which are dropped from the CSV, the progress bar, the stop condition
-and the summary. Learners are independent, so the results do not depend on
-the device count (``tests/experiment/test_sharding.py``).
-
-With several processes (``jax.distributed``, see ``docs/scaling.md``) every
-process runs ``run_sweep`` alike: the carry is one global array sharded over
-every process's devices, each process checkpoints its own shards and logs the
-episodes of its own learners to ``{name}_curves.p{k}.csv``, the progress bar
-and the stop condition see per-learner counts all-gathered from every process,
-and at the end process 0 merges the per-process logs into ``{name}_curves.csv``
-(:func:`merge_process_curves`) and writes the figures and the summary
-(``tests/experiment/test_multiprocess.py``).
-
-:func:`run_sweep` is four named steps: :func:`build_batch` (the grid of
-learners, padded and sharded), :func:`compile_programs` (the jitted init and
-chunk, and :class:`ChunkView`, what the host reads of a chunk), then
-:func:`~acerjax.experiment.runner.run_chunks` (restore or init, run a chunk,
-checkpoint it, :func:`log_chunk`, progress, :func:`should_stop`) and
-:func:`finish` (merged CSV, figures titled by :func:`figure_title`, summary).
+:func:`run_sweep` is named steps: :func:`build_batch`,
+:func:`compile_programs`, then :func:`~acerjax.experiment.runner.run_chunks`
+(restore or init, run a chunk, checkpoint, :func:`log_chunk`, progress,
+:func:`should_stop`) and :func:`finish` (merged CSV, figures, summary).
 """
 
 from __future__ import annotations
@@ -40,6 +23,7 @@ import dataclasses
 import json
 import math
 import pathlib
+import re
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -80,14 +64,12 @@ class SweepSpec:
       name: file prefix of the results (``"octopus"`` → ``octopus_curves.csv``).
       config: the learner's static config (its ``hparams`` are the base).
       constants: constant step-sizes (actor = critic) compared with the fixed
-        point.
-      include_fixed_point: add the fixed-point setting.
-      seeds: runs per setting.
+        point (with ``include_fixed_point``).
+      seeds: runs per setting; ``seed``: the base PRNG seed.
       episodes: stop once every learner finished this many episodes (and log
         only those); ``None`` runs ``env_steps`` steps.
       env_steps: the most environment steps per learner.
       chunk_steps: environment steps per jitted chunk (one checkpoint each).
-      seed: the base PRNG seed.
     """
 
     name: str
@@ -163,48 +145,6 @@ class SweepResult:
     learners: list[int] = dataclasses.field(default_factory=list)
 
 
-def _episode_rows(names, seed_of, learners, metrics, episodes, *, with_learner):
-    """CSV rows of the episodes finished in one chunk by ``learners``.
-
-    Row ``j`` of every ``metrics`` array belongs to learner ``learners[j]``.
-    """
-    count = np.asarray(metrics["episode/count"])
-    start = np.asarray(metrics["episode/count_at_start"])
-    tables = {
-        k: np.asarray(metrics[f"episode/{k}"])
-        for k in ("return", "length", "success", "actor_step_size", "critic_step_size")
-    }
-    capacity = tables["return"].shape[1]
-    rows = []
-    for j, i in enumerate(learners):
-        stop = min(int(count[j]), capacity, episodes or capacity)
-        for e in range(int(start[j]), stop):
-            rows.append(
-                ({LEARNER: int(i)} if with_learner else {})
-                | {
-                    "setting": names[i],
-                    "seed": seed_of[i],
-                    "episode": e,
-                    "return": float(tables["return"][j, e]),
-                    "length": int(tables["length"][j, e]),
-                    "reward_per_step": reward_per_step(
-                        tables["return"][j, e], int(tables["length"][j, e])
-                    ),
-                    "success": bool(tables["success"][j, e]),
-                    "actor_step_size": float(tables["actor_step_size"][j, e]),
-                    "critic_step_size": float(tables["critic_step_size"][j, e]),
-                }
-            )
-    return rows
-
-
-_STATS_INPUTS = ("episode/count", "episode/return", "fault/flag", "train/env_steps")
-
-
-def _stats_inputs(metrics):
-    return {k: metrics[k] for k in _STATS_INPUTS}
-
-
 def _learner_stats(metrics):
     """The few per-learner numbers the bar, the stop test and the summary need."""
     count = metrics["episode/count"]
@@ -219,26 +159,9 @@ def _learner_stats(metrics):
 
 
 def all_faulted(names: Sequence[str], fault: np.ndarray) -> list[str]:
-    """Settings every learner of which was frozen by fault isolation.
-
-    Args:
-      names: ``[B]`` setting name of each learner.
-      fault: ``[B]`` bool, the learner's fault flag.
-    """
-    by_setting: dict[str, list[bool]] = {}
-    for name, f in zip(names, np.asarray(fault), strict=True):
-        by_setting.setdefault(name, []).append(bool(f))
-    return [name for name, flags in by_setting.items() if all(flags)]
-
-
-def process_curves_paths(out_dir: str | pathlib.Path, name: str) -> list[pathlib.Path]:
-    """The per-process logs ``{name}_curves.p{k}.csv`` in ``out_dir``, by ``k``."""
-    found = {}
-    for path in pathlib.Path(out_dir).glob(f"{name}_curves.p*.csv"):
-        k = path.name[len(f"{name}_curves.p") : -len(".csv")]
-        if k.isdigit():
-            found[int(k)] = path
-    return [found[k] for k in sorted(found)]
+    """Settings all of whose learners were frozen (``[B]`` names and flags)."""
+    fault, of = np.asarray(fault, bool), np.asarray(names)
+    return [name for name in dict.fromkeys(names) if fault[of == name].all()]
 
 
 def merge_process_curves(
@@ -246,18 +169,16 @@ def merge_process_curves(
 ) -> pathlib.Path:
     """Merges a multi-process sweep's logs into ``{name}_curves.csv``.
 
-    Each process ``k`` logs the episodes of its own learners to
-    ``{name}_curves.p{k}.csv``, with a leading ``learner`` column (the
-    learner's index in the batch). The merge orders the rows by chunk, learner
-    and episode and drops that column: the table a single process writes, text
-    for text. :func:`run_sweep` calls it at the end; call it yourself to look
-    at an unfinished run.
+    Process ``k`` logs its own learners' episodes to ``{name}_curves.p{k}.csv``
+    with a leading ``learner`` column (the index in the batch); the merge
+    orders the rows by chunk, learner and episode and drops that column: the
+    table one process writes, text for text. :func:`run_sweep` calls it at the
+    end; call it to look at an unfinished run.
 
     Args:
       out_dir: the sweep's results folder.
       name: the sweep's name (``SweepSpec.name``).
-      processes: how many per-process logs there must be (``None``: whatever
-        is there).
+      processes: how many per-process logs there must be (``None``: any).
 
     Returns:
       The merged file's path.
@@ -265,7 +186,10 @@ def merge_process_curves(
     Raises:
       ValueError: no per-process logs, or not ``processes`` of them.
     """
-    paths = process_curves_paths(out_dir, name)
+    pattern = re.compile(rf"{re.escape(name)}_curves\.p(\d+)\.csv")
+    files = pathlib.Path(out_dir).iterdir()
+    found = {int(m[1]): f for f in files if (m := pattern.fullmatch(f.name))}
+    paths = [found[k] for k in sorted(found)]
     if processes is not None and len(paths) != processes:
         raise ValueError(f"expected {processes} per-process logs, found {paths}")
     return merge_logs(
@@ -280,14 +204,9 @@ def merge_process_curves(
 class SweepBatch:
     """The learners of a sweep, laid out over the devices (:func:`build_batch`).
 
-    Attributes:
-      learner: the learner of ``spec.config``.
-      hparams: ``[P]`` per-learner hyperparameters, sharded (``P`` = ``num``
-        padded to a multiple of the device count).
-      keys: ``[P]`` typed PRNG keys, sharded.
-      names: ``[num]`` setting name of each real learner.
-      seed_of: ``[num]`` the seed index of each real learner.
-      mesh: the learner mesh; ``sharding`` its learner-axis sharding.
+    ``hparams`` and ``keys`` are ``[P]`` (``num`` padded to a multiple of the
+    device count), sharded over ``mesh``; ``names`` and ``seed_of`` are the
+    setting name and seed index of each of the ``num`` real learners.
     """
 
     learner: Any
@@ -296,25 +215,25 @@ class SweepBatch:
     names: list[str]
     seed_of: list[int]
     mesh: jax.sharding.Mesh
-    sharding: jax.sharding.NamedSharding
+
+    @property
+    def sharding(self) -> jax.sharding.NamedSharding:
+        return learner_sharding(self.mesh)
 
     @property
     def num(self) -> int:
-        """Real learners (the padding excluded)."""
         return len(self.names)
 
     @property
     def num_padded(self) -> int:
-        """Learners in the carry (the padding included)."""
         return int(self.keys.shape[0])
 
 
 def build_batch(spec: SweepSpec, devices: Sequence[jax.Device] | None) -> SweepBatch:
     """Step 1: the grid of settings × seeds, padded and sharded over ``devices``.
 
-    Seed ``k`` of every setting starts from the same key (common random
-    numbers). With several processes each builds the same keys and hparams and
-    keeps the rows of its own devices: global arrays.
+    With several processes each builds the same keys and hparams and keeps
+    the rows of its own devices: global arrays.
     """
     learner = make_learner(spec.config)
     hparams, names = hparam_grid(
@@ -330,20 +249,16 @@ def build_batch(spec: SweepSpec, devices: Sequence[jax.Device] | None) -> SweepB
     mesh = learner_mesh(devices)
     (keys, hparams), _ = pad_learners((keys, hparams), mesh.size)
     keys, hparams = shard_learners((keys, hparams), mesh)
-    return SweepBatch(
-        learner, hparams, keys, names, seed_of, mesh, learner_sharding(mesh)
-    )
+    return SweepBatch(learner, hparams, keys, names, seed_of, mesh)
 
 
 def compile_programs(spec: SweepSpec, batch: SweepBatch):
     """Step 2: the jitted programs ``(init_fn, chunk_fn, observe)``.
 
     ``chunk_fn`` advances every learner by ``spec.chunk_steps`` steps and
-    adds ``episode/count_at_start`` to its metrics (where the chunk's new
-    episodes begin); ``observe`` turns a chunk's metrics into the
+    adds ``episode/count_at_start`` to its metrics; ``observe`` makes the
     :class:`ChunkView` the log, the progress and the stop test read. Fixed
-    in/out shardings keep the donated carry split over the devices chunk
-    after chunk (and place a restored carry before the first call).
+    in/out shardings keep the donated carry split over the devices.
     """
     sharding = batch.sharding
     init = jax.jit(batch.learner.jit_batched_init(), out_shardings=sharding)
@@ -374,7 +289,7 @@ def compile_programs(spec: SweepSpec, batch: SweepBatch):
         return ChunkView(
             learners=rows[real].tolist(),
             local=jax.tree.map(lambda x: x[real], local),
-            stats=unpad(gather(learner_stats(_stats_inputs(metrics))), batch.num),
+            stats=unpad(gather(learner_stats(metrics)), batch.num),
         )
 
     return init_fn, chunk_fn, observe
@@ -414,39 +329,44 @@ def open_log(spec: SweepSpec, out: pathlib.Path) -> CsvLogger:
     """The episode log: ``{name}_curves.csv``, or this process's own log."""
     if jax.process_count() == 1:
         return CsvLogger(out / f"{spec.name}_curves.csv", CURVE_COLUMNS)
-    return CsvLogger(
-        out / f"{spec.name}_curves.p{jax.process_index()}.csv",
-        (LEARNER, *CURVE_COLUMNS),
-    )
+    path = out / f"{spec.name}_curves.p{jax.process_index()}.csv"
+    return CsvLogger(path, (LEARNER, *CURVE_COLUMNS))
 
 
-def log_chunk(
-    log: CsvLogger, spec: SweepSpec, batch: SweepBatch, chunk: int, view: ChunkView
-) -> None:
+def log_chunk(log, spec: SweepSpec, batch: SweepBatch, chunk: int, view) -> None:
     """Step 3 (after each chunk): appends the episodes the chunk finished."""
-    rows = _episode_rows(
-        batch.names,
-        batch.seed_of,
-        view.learners,
-        view.local,
-        spec.episodes,
-        with_learner=jax.process_count() > 1,
-    )
+    m = {k: v for k, v in view.local.items() if k.startswith("episode/")}
+    capacity = m["episode/return"].shape[1]
+    rows = []
+    for j, i in enumerate(view.learners):  # row j of ``m`` is learner i
+        stop = min(int(m["episode/count"][j]), capacity, spec.episodes or capacity)
+        for e in range(int(m["episode/count_at_start"][j]), stop):
+            ret, length = m["episode/return"][j, e], int(m["episode/length"][j, e])
+            rows.append(
+                ({LEARNER: int(i)} if jax.process_count() > 1 else {})
+                | {
+                    "setting": batch.names[i],
+                    "seed": batch.seed_of[i],
+                    "episode": e,
+                    "return": float(ret),
+                    "length": length,
+                    "reward_per_step": reward_per_step(ret, length),
+                    "success": bool(m["episode/success"][j, e]),
+                    "actor_step_size": float(m["episode/actor_step_size"][j, e]),
+                    "critic_step_size": float(m["episode/critic_step_size"][j, e]),
+                }
+            )
     log.append(chunk, rows)
 
 
-def make_progress(
-    spec: SweepSpec, batch: SweepBatch, enabled: bool | None
-) -> ChunkProgress:
+def make_progress(spec: SweepSpec, batch: SweepBatch, enabled: bool | None):
     """The bar (a terminal) or the per-chunk lines (a log); process 0 only."""
 
     def stats(view: ChunkView) -> dict:
         count, last = view.stats["count"], view.stats["last_return"]
         ran = count > 0
-        return {
-            "episodes": int(count.min()),
-            "return": float(np.mean(last[ran])) if ran.any() else 0.0,
-        }
+        mean = float(np.mean(last[ran])) if ran.any() else 0.0
+        return {"episodes": int(count.min()), "return": mean}
 
     def fraction(view: ChunkView) -> float:
         steps = float(np.max(view.stats["env_steps"])) / spec.env_steps
@@ -466,8 +386,7 @@ def make_progress(
 
 def _episodes_done(view: ChunkView) -> np.ndarray:
     """Per learner its episodes, a frozen (faulted) learner counting as done."""
-    count = view.stats["count"].astype(np.float64)
-    return np.where(view.stats["fault"], np.inf, count)
+    return np.where(view.stats["fault"], np.inf, view.stats["count"])
 
 
 def should_stop(spec: SweepSpec, view: ChunkView) -> bool:
@@ -484,20 +403,18 @@ def figure_title(spec: SweepSpec, batch: SweepBatch, smooth: int) -> str:
     devices = f"{batch.mesh.size} × {kind}" if batch.mesh.size > 1 else kind
     budget = (
         f"{spec.episodes} episodes"
-        if spec.episodes is not None
+        if spec.episodes
         else f"{spec.env_steps:,} env steps"
     )
-    settings = len(set(batch.names))
     smoothing = (
-        f"each run smoothed by a trailing mean over {smooth} episodes, "
-        "then averaged over seeds"
+        f"each run smoothed by a trailing mean over {smooth} episodes, then "
+        "averaged over seeds"
         if smooth > 1
         else "averaged over seeds, no smoothing"
     )
     return (
-        f"{spec.name}: {settings} settings × {spec.seeds} seeds, {budget}, "
-        f"comp_steps {spec.config.comp_steps}, {devices}\n"
-        f"{smoothing}"
+        f"{spec.name}: {len(set(batch.names))} settings × {spec.seeds} seeds, "
+        f"{budget}, comp_steps {spec.config.comp_steps}, {devices}\n{smoothing}"
     )
 
 
@@ -512,19 +429,17 @@ def finish(
     smooth: int,
 ) -> SweepResult:
     """Step 4: merges the logs, writes the figures and the summary (process 0)."""
-    processes = jax.process_count()
     view: ChunkView = result.seen
     csv_path = out / f"{spec.name}_curves.csv"
     summary_path = out / f"{spec.name}_summary.json"
     figures = []
     sync_processes("acerjax_sweep_logged")  # every per-process log is complete
     if is_primary():
-        if processes > 1:
-            merge_process_curves(out, spec.name, processes)
-        curves = learning_curves(read_curves_csv(csv_path), smooth=smooth)
+        if jax.process_count() > 1:
+            merge_process_curves(out, spec.name, jax.process_count())
         s, names = view.stats, batch.names
         figures = plot_sweep(
-            curves,
+            learning_curves(read_curves_csv(csv_path), smooth=smooth),
             out / "figures",
             prefix=spec.name,
             with_success=spec.episodes is not None,
@@ -532,17 +447,13 @@ def finish(
             diverged=all_faulted(names, s["fault"]),
             title=figure_title(spec, batch, smooth),
         )
+        ran = s["count"][~s["fault"]]  # a frozen learner stops counting
         summary = {
-            "settings": sorted(set(names), key=names.index),
+            "settings": list(dict.fromkeys(names)),
             "learners": batch.num,
             "env_steps_per_learner": int(np.max(s["env_steps"])),
-            # Over the learners that ran on (a frozen learner stops counting).
-            "episodes_min": int(s["count"][~s["fault"]].min())
-            if not np.all(s["fault"])
-            else 0,
-            "faulted_learners": [
-                n for n, f in zip(names, s["fault"], strict=True) if f
-            ],
+            "episodes_min": int(ran.min()) if ran.size else 0,
+            "faulted_learners": np.asarray(names)[s["fault"]].tolist(),
             "wall_seconds_this_process": wall,
             # Host time between chunk commits (the first includes compilation;
             # on a resume the first interval is the restore).
@@ -551,7 +462,7 @@ def finish(
             "resumed_from_chunk": result.resumed_from,
             "device": str(batch.mesh.devices.flat[0]),
             "device_count": batch.mesh.size,
-            "process_count": processes,
+            "process_count": jax.process_count(),
             "padded_learners": batch.num_padded - batch.num,
         }
         summary_path.write_text(json.dumps(summary, indent=1))
@@ -581,25 +492,21 @@ def run_sweep(
 ) -> SweepResult:
     """Runs (or resumes) a sweep and writes its CSV, figures and a summary.
 
-    With several processes, every process calls it alike (same arguments, a
-    folder every process sees); it first calls
-    :func:`~acerjax.experiment.sharding.maybe_initialize_distributed`, a no-op
-    unless the launcher's variables ask for ``jax.distributed``.
+    With several processes every one calls it alike, on folders all see
+    (:func:`~acerjax.experiment.sharding.maybe_initialize_distributed` first).
 
     Args:
       spec: the sweep.
       out_dir: results folder: ``{name}_curves.csv``, ``figures/``,
-        ``{name}_summary.json`` (and ``{name}_curves.p{k}.csv`` per process
-        when there are several).
+        ``{name}_summary.json`` (and ``{name}_curves.p{k}.csv`` per process).
       ckpt_dir: checkpoint folder (default ``out_dir/checkpoints/{name}``).
       resume: ``False`` refuses to start when checkpoints exist.
       progress: ``True`` draws the bar, ``False`` shows nothing, ``None``
-        draws the bar on a terminal and writes a line per chunk otherwise
-        (never on processes other than 0).
+        draws it on a terminal and writes a line per chunk otherwise (only
+        on process 0).
       smooth: moving-average window (episodes) of the figures.
       devices: the devices the learners are sharded over (default
-        ``jax.devices()``, all of them, of every process; one device makes
-        sharding a no-op).
+        ``jax.devices()``, of every process).
 
     Returns:
       A :class:`SweepResult`.
