@@ -17,7 +17,11 @@ from acerjax.acer.faults import FaultState, all_finite
 from acerjax.acer.intensity import LinearRamp
 from acerjax.acer.networks import AcerNetworks, make_acer_networks, make_mlp
 from acerjax.acer.policies import GaussianPolicy, SoftmaxPolicy, make_policy
-from acerjax.acer.presets import half_cheetah_preset, octopus_preset
+from acerjax.acer.presets import (
+    half_cheetah_preset,
+    octopus_preset,
+    paper_half_cheetah_preset,
+)
 from acerjax.acer.replay import (
     ReplayBuffer,
     Transition,
@@ -100,6 +104,7 @@ __all__ = [
     "make_train",
     "offset_from_bits",
     "octopus_preset",
+    "paper_half_cheetah_preset",
     "randomized_truncated_coefficient",
     "read_window",
     "replay_bits",

@@ -254,7 +254,8 @@ def actor_coefficient(
         states = jnp.concatenate([tr.obs, tr.next_obs], axis=0)  # [2B, O]
         v = jax.vmap(nets.critic_apply, in_axes=(0, None))(nus, states)
         v = v.reshape(nus.shape[0], 2, spec.window_block)  # [p_c, s | s′, B]
-        values = jax.lax.dynamic_update_slice(values, v, (0, 0, start))
+        zero = jnp.int32(0)  # int32 like start, also under jax_enable_x64
+        values = jax.lax.dynamic_update_slice(values, v, (zero, zero, start))
         return log_ratios, v[0, 0], v[0, 1], values
 
     values = jnp.zeros((nus.shape[0], 2, window.ended.shape[0]), jnp.float32)
