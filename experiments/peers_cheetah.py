@@ -41,7 +41,7 @@ after every evaluation, so even a killed run leaves its curve):
     python experiments/peers_cheetah.py --plot-only --out $OUT/peers \
         --ours docs/results/cheetah_curves.csv
 
-Reference throughput on an H100 (measured by the lead with such a shim): PPO
+Reference throughput on an H100 (measured with such a shim): PPO
 ~57k env steps/s, SAC ~4.5k env steps/s, so 5e6 PPO steps and 4e5 SAC steps
 are ~1.5 min of training each plus compilation and evaluations. PPO rounds
 up: it runs ``num_evals - 1`` epochs of whole training steps of
