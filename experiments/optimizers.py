@@ -58,6 +58,7 @@ from acerjax.acer import (
     make_learner,
     octopus_preset,
     stack_hparams,
+    validate_hparams,
 )
 from acerjax.experiment.runner import run_chunks
 
@@ -196,7 +197,7 @@ def run_family(config, family, seeds, args, log):
         for _ in range(seeds)
     ]
     hparams = stack_hparams(settings)
-    learner.validate(hparams)
+    validate_hparams(learner.config, hparams)
     # Same seeds for every family: learner k of a setting gets seed k.
     base = jax.random.key(args.seed)
     keys = jax.numpy.stack(

@@ -109,7 +109,7 @@ environment steps; the carry could be checkpointed between calls
     code("""
 learner = acerjax.make_learner(config)
 hparams, names = acerjax.hparam_grid(config.hparams, [], num_seeds=SEEDS)
-learner.validate(hparams)
+acerjax.acer.validate_hparams(config, hparams)
 keys = jax.random.split(jax.random.key(0), SEEDS)
 states = learner.jit_batched_init()(keys, hparams)
 run = learner.jit_batched_run(CHUNK)

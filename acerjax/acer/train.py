@@ -118,10 +118,6 @@ class Learner:
     policy: Policy
     replay_step: Callable = dataclasses.field(compare=False)
 
-    def validate(self, hparams: AcerHParams) -> None:
-        """Host-side check of (possibly batched) concrete hparams (ValueError)."""
-        validate_hparams(self.config, hparams)
-
     def init(
         self, key: jax.Array, hparams: AcerHParams, env_params: Any = None
     ) -> LearnerState:
@@ -130,7 +126,7 @@ class Learner:
         ``key`` is a typed PRNG key, ``hparams`` one learner's scalar leaves,
         ``env_params`` default ``env.default_params``. Concrete ``hparams``
         are validated here; traced ones (under ``vmap``/``jit``) cannot be,
-        so call :meth:`validate` first.
+        so call :func:`validate_hparams` first.
         """
         if not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(hparams)):
             validate_hparams(self.config, hparams)

@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from acerjax.acer import AcerConfig, hparam_grid, make_learner
+from acerjax.acer import AcerConfig, hparam_grid, make_learner, validate_hparams
 from acerjax.analysis import CURVE_COLUMNS, learning_curves, plot_sweep
 from acerjax.analysis.curves import read_curves_csv, reward_per_step
 from acerjax.experiment.csvlog import CsvLogger, merge_logs
@@ -242,7 +242,7 @@ def build_batch(spec: SweepSpec, devices: Sequence[jax.Device] | None) -> SweepB
         include_fixed_point=spec.include_fixed_point,
         num_seeds=spec.seeds,
     )
-    learner.validate(hparams)
+    validate_hparams(spec.config, hparams)
     seed_of = [i % spec.seeds for i in range(len(names))]
     seed_keys = jax.random.split(jax.random.key(spec.seed), spec.seeds)
     keys = seed_keys[jnp.asarray(seed_of)]

@@ -13,6 +13,7 @@ from acerjax.acer import (
     hparam_grid,
     k_max_for_tail,
     make_learner,
+    validate_hparams,
 )
 
 CHUNK = 250  # environment steps per jitted call
@@ -64,7 +65,7 @@ def make_setup(discrete: bool) -> ToySetup:
     learner = make_learner(config)
     # Two fixed-point learners and two constant ones (β = 0.05), two seeds each.
     hparams, names = hparam_grid(config.hparams, [0.05], num_seeds=2)
-    learner.validate(hparams)
+    validate_hparams(learner.config, hparams)
     keys = jax.random.split(jax.random.key(2013), len(names))
     return ToySetup(
         config,

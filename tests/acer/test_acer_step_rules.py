@@ -43,6 +43,7 @@ from acerjax.acer import (
     make_replay_step,
     replay_bits,
     stack_hparams,
+    validate_hparams,
 )
 
 # The reference builds each method from optax directly.
@@ -278,7 +279,7 @@ def adam_setup():
         for _ in range(2)  # two seeds each
     ]
     hparams = stack_hparams(settings)
-    learner.validate(hparams)
+    validate_hparams(learner.config, hparams)
     keys = jax.random.split(jax.random.key(7), len(settings))
     run = learner.jit_batched_run(CHUNK)
     init = learner.jit_batched_init()
@@ -376,7 +377,7 @@ def test_mixture_learners_equal_the_single_method_learners():
 
     def run(rule, hparams, keys):
         learner = make_learner(toy_config(False, step_rule=rule))
-        learner.validate(hparams)
+        validate_hparams(learner.config, hparams)
         state = learner.jit_batched_init()(keys, hparams)
         state, metrics = learner.jit_batched_run(CHUNK)(state, hparams)
         return state, metrics
@@ -421,9 +422,9 @@ def test_mixture_rule_index_is_validated_before_compiling():
     config = toy_config(True, step_rule=OptaxMixtureRule(("adam", "dog")))
     learner = make_learner(config)
     with pytest.raises(ValueError, match=r"rule_index must be < 2"):
-        learner.validate(config.hparams.replace(rule_index=2))
+        validate_hparams(learner.config, config.hparams.replace(rule_index=2))
     with pytest.raises(ValueError, match=r"rule_index must be an integer"):
-        learner.validate(config.hparams.replace(rule_index=0.5))
+        validate_hparams(learner.config, config.hparams.replace(rule_index=0.5))
     with pytest.raises(ValueError, match=r"names repeat"):
         OptaxMixtureRule(("adam", "adam"))
     with pytest.raises(ValueError, match=r"unknown optax method"):
