@@ -459,24 +459,19 @@ def _trip(c: _Carry, params, caps: Caps) -> _Carry:
     )
 
 
-def run_control_step(
-    pos,
-    vel,
-    acc,
-    standing,
-    activity,
-    tau_w,
-    ax_set,
-    real_time,
-    action,
-    params,
-    caps: Caps,
-) -> _Carry:
-    """The whole control step as one while loop; returns the final carry."""
+def run_control_step(state, action, params, caps: Caps) -> _Carry:
+    """The whole control step as one while loop; returns the final carry.
+
+    ``state`` is a :class:`~acerjax.envs.paper_cheetah.walker.WalkerState`
+    (not imported: walker imports this module).
+    """
+    pos, vel, acc, tau_w = state.pos, state.vel, state.acc, state.tau_w
     dtype = pos.dtype
     zeros_i = jnp.zeros(N, jnp.int32)
-    activity = activity.astype(jnp.int32)
-    ax_set = jnp.asarray(ax_set)
+    standing = state.is_standing
+    activity = state.arc_activity.astype(jnp.int32)
+    ax_set = jnp.asarray(state.ax_set)
+    real_time = state.real_time
     c = _Carry(
         pos=pos,
         vel=vel,

@@ -268,19 +268,7 @@ def control_step(
     Returns:
       The state after the 10 sub-steps, and :class:`StepInfo`.
     """
-    c = events.run_control_step(
-        state.pos,
-        state.vel,
-        state.acc,
-        state.is_standing,
-        state.arc_activity,
-        state.tau_w,
-        state.ax_set,
-        state.real_time,
-        action,
-        control,
-        caps,
-    )
+    c = events.run_control_step(state, action, control, caps)
     new = WalkerState(
         pos=c.pos,
         vel=c.vel,
