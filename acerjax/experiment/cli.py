@@ -153,22 +153,20 @@ class SweepScript:
         Raises:
           SystemExit: status 2 after a one-line error naming the flag.
         """
+        # Joins a multi-process run when launched as one (docs/scaling.md),
+        # before any JAX computation (build_spec's envs may use JAX); a no-op
+        # otherwise.
+        from acerjax.experiment.sharding import maybe_initialize_distributed
+
         p = self.parser()
         args = p.parse_args(argv)
-        return args, self._spec(p, args), self._out(p, args)
-
-    def _out(self, p: SweepParser, args: argparse.Namespace) -> pathlib.Path:
         out = pathlib.Path(args.out or f"runs/{self.name}-{args.size}")
         for flag, path in (("--out", out), ("--ckpt-dir", args.ckpt_dir)):
             if path is not None and pathlib.Path(path).is_file():
                 p.error(f"argument {flag}: {path} is a file, not a folder")
-        return out
-
-    def _spec(self, p: SweepParser, args: argparse.Namespace):
-        if args.no_fixed_point and args.constants == []:
-            p.error("--no-fixed-point with an empty --constants leaves nothing to run")
+        maybe_initialize_distributed()
         try:
-            return self.build_spec(args, self.sizes[args.size])
+            return args, self.build_spec(args, self.sizes[args.size]), out
         except ValueError as e:  # a combination of flags the spec refuses
             p.error(str(e))
 
@@ -178,18 +176,12 @@ class SweepScript:
         Returns:
           The :class:`~acerjax.experiment.sweep.SweepResult`.
         """
-        # Joins a multi-process run when launched as one (docs/scaling.md),
-        # before any JAX computation; a no-op otherwise.
         from acerjax.experiment.checkpoint import CheckpointError
-        from acerjax.experiment.sharding import is_primary, maybe_initialize_distributed
+        from acerjax.experiment.sharding import is_primary
         from acerjax.experiment.sweep import run_sweep  # keeps --help fast
 
         start = time.perf_counter()
-        p = self.parser()
-        args = p.parse_args(argv)
-        out = self._out(p, args)
-        maybe_initialize_distributed()  # before build_spec: envs may use JAX
-        spec = self._spec(p, args)
+        args, spec, out = self.parse(argv)
         try:
             result = run_sweep(
                 spec,
@@ -202,6 +194,7 @@ class SweepScript:
         except (CheckpointError, FileExistsError) as e:
             # E.g. the same --out with other flags: the checkpoint names the
             # differing fields; a traceback would add nothing.
+            p = self.parser()
             p.exit(2, f"{p.prog}: error: {e}\n")
         if is_primary():
             report = sweep_report(result, wall_seconds=time.perf_counter() - start)

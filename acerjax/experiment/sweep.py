@@ -99,7 +99,10 @@ class SweepSpec:
         if any(not (c > 0) for c in self.constants):
             raise ValueError(f"constants must be positive: {self.constants}")
         if not self.constants and not self.include_fixed_point:
-            raise ValueError("constants is empty and include_fixed_point is False")
+            raise ValueError(
+                "constants is empty and include_fixed_point is False: that leaves"
+                " nothing to run"
+            )
 
     @property
     def total_chunks(self) -> int:
