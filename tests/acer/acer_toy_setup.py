@@ -4,12 +4,18 @@ import dataclasses
 from typing import Any
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 from toy_envs import PointMass
 
 from acerjax.acer import (
     AcerConfig,
     AcerHParams,
     LinearRamp,
+    Transition,
+    TransitionLayout,
+    buffer_add,
+    buffer_init,
     hparam_grid,
     k_max_for_tail,
     make_learner,
@@ -98,3 +104,34 @@ def toy_sweep_spec(env_steps: int, chunk: int = 200):
         chunk_steps=chunk,
         seed=7,
     )
+
+
+def random_buffer(discrete: bool, obs: int, capacity: int, count: int, seed: int):
+    """A database of ``count`` random tuples with terminations and cuts.
+
+    Returns ``(buffer, tuples)``, ``tuples`` the ones the buffer holds (the
+    last ``capacity``), oldest first; ``count > capacity`` wraps it around.
+    """
+    rng = np.random.default_rng(seed)
+    buf = buffer_init(
+        capacity, TransitionLayout(obs, () if discrete else (2,), discrete)
+    )
+    tuples = []
+    for _ in range(count):
+        action = rng.integers(0, 3) if discrete else rng.normal(size=2)
+        terminated = rng.random() < 0.1
+        t = Transition(
+            obs=jnp.asarray(rng.normal(size=obs), jnp.float32),
+            action=jnp.asarray(action, jnp.int32 if discrete else jnp.float32),
+            log_prob=jnp.float32(rng.normal() - 1.0),
+            reward=jnp.float32(rng.normal()),
+            next_obs=jnp.asarray(rng.normal(size=obs), jnp.float32),
+            terminated=jnp.bool_(terminated),
+            truncated=jnp.bool_(not terminated and rng.random() < 0.1),
+        )
+        buf = _add(buf, t)
+        tuples.append(t)
+    return buf, tuples[-capacity:]
+
+
+_add = jax.jit(buffer_add)

@@ -19,15 +19,12 @@ import numpy as np
 import optax
 import pytest
 from acer_reference import coefficient_loop
+from acer_toy_setup import random_buffer
 
 from acerjax.acer import (
     AcerHParams,
     ReplayStepSpec,
-    Transition,
-    TransitionLayout,
     agent_init,
-    buffer_add,
-    buffer_init,
     canonicalize_hparams,
     make_acer_networks,
     make_policy,
@@ -58,27 +55,7 @@ def _problem(discrete, window_block=8):
 
 def _fill(policy, discrete, count=23, seed=0):
     """A wrapped-around database of random tuples; returns (buffer, tuples)."""
-    rng = np.random.default_rng(seed)
-    shape = () if discrete else (2,)
-    layout = TransitionLayout(OBS, shape, discrete)
-    buf = buffer_init(CAPACITY, layout)
-    add = jax.jit(buffer_add)
-    tuples = []
-    for _ in range(count):
-        action = rng.integers(0, 3) if discrete else rng.normal(size=2)
-        terminated = rng.random() < 0.1
-        t = Transition(
-            obs=jnp.asarray(rng.normal(size=OBS), jnp.float32),
-            action=jnp.asarray(action, jnp.int32 if discrete else jnp.float32),
-            log_prob=jnp.float32(rng.normal() - 1.0),
-            reward=jnp.float32(rng.normal()),
-            next_obs=jnp.asarray(rng.normal(size=OBS), jnp.float32),
-            terminated=jnp.bool_(terminated),
-            truncated=jnp.bool_(not terminated and rng.random() < 0.1),
-        )
-        buf = add(buf, t)
-        tuples.append(t)
-    return buf, tuples[-CAPACITY:]
+    return random_buffer(discrete, OBS, CAPACITY, count, seed)
 
 
 def _perturbed(tree, key, scale=0.5):

@@ -15,6 +15,8 @@ over a run: after 6 steps the largest difference seen on the CPU was
 """
 
 import functools
+import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -24,12 +26,8 @@ import pytest
 from acerjax.acer import (
     AcerHParams,
     ReplayStepSpec,
-    Transition,
-    TransitionLayout,
     agent_init,
     all_finite,
-    buffer_add,
-    buffer_init,
     canonicalize_hparams,
     make_acer_networks,
     make_policy,
@@ -44,6 +42,9 @@ from acerjax.kernels.replay_layout import (
     fused_replay_one,
     make_spec,
 )
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "acer"))
+from acer_toy_setup import random_buffer  # noqa: E402
 
 OBS, CAPACITY, K_MAX, STEPS = 3, 16, 5, 6
 ATOL, RTOL = 5e-6, 5e-6
@@ -88,35 +89,12 @@ def _hparams(discrete: bool):
     )
 
 
-def _buffer(discrete: bool, count: int, seed: int):
-    """A database of ``count`` random tuples with terminations and cuts."""
-    rng = np.random.default_rng(seed)
-    layout = TransitionLayout(OBS, () if discrete else (2,), discrete)
-    buf = buffer_init(CAPACITY, layout)
-    for _ in range(count):
-        terminated = rng.random() < 0.1
-        action = rng.integers(0, 3) if discrete else rng.normal(size=2)
-        t = Transition(
-            obs=jnp.asarray(rng.normal(size=OBS), jnp.float32),
-            action=jnp.asarray(action, jnp.int32 if discrete else jnp.float32),
-            log_prob=jnp.float32(rng.normal() - 1.0),
-            reward=jnp.float32(rng.normal()),
-            next_obs=jnp.asarray(rng.normal(size=OBS), jnp.float32),
-            terminated=jnp.bool_(terminated),
-            truncated=jnp.bool_(not terminated and rng.random() < 0.1),
-        )
-        buf = _add(buf, t)
-    return buf
-
-
-@jax.jit
-def _add(buf, t):
-    return buffer_add(buf, t)
-
-
 def _buffers(discrete: bool):
     # Wrapped around, exactly full, and a few tuples (windows hit the newest).
-    bufs = [_buffer(discrete, n, s) for n, s in ((23, 0), (16, 1), (4, 2))]
+    bufs = [
+        random_buffer(discrete, OBS, CAPACITY, n, s)[0]
+        for n, s in ((23, 0), (16, 1), (4, 2))
+    ]
     return jax.tree.map(lambda *x: jnp.stack(x), *bufs)
 
 
