@@ -32,11 +32,11 @@ from acerjax.optim import FixedPointHyperParams, check_hyperparams
 REPLAY_IMPLS = ("xla", "pallas")
 
 
-def _check_int(name: str, value: Any, *, minimum: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        raise ValueError(f"{name} must be an int, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+def check_int(name: str, value: Any, minimum: int = 1) -> None:
+    """A ``ValueError`` naming ``name`` unless ``value`` is an int >= ``minimum``."""
+    is_int = isinstance(value, int | np.integer) and not isinstance(value, bool)
+    if not is_int or value < minimum:
+        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
 
 
 def k_max_for_tail(rho: float, tail: float = 1e-4) -> int:
@@ -181,9 +181,9 @@ class AcerConfig:
         if not isinstance(self.hparams, AcerHParams):
             raise ValueError(f"hparams must be AcerHParams, got {type(self.hparams)}")
         for name in ("actor_hidden", "critic_hidden", "buffer_size", "max_episodes"):
-            _check_int(name, getattr(self, name), minimum=1)
+            check_int(name, getattr(self, name))
         for name in ("k_max", "comp_steps", "num_env_steps"):
-            _check_int(name, getattr(self, name), minimum=0)
+            check_int(name, getattr(self, name), 0)
         if self.activation not in ACTIVATIONS:
             raise ValueError(
                 f"activation must be one of {tuple(ACTIVATIONS)},"

@@ -38,7 +38,7 @@ import jax.numpy as jnp
 from flax import struct
 from optax.tree_utils import tree_where
 
-from acerjax.acer.config import AcerHParams
+from acerjax.acer.config import AcerHParams, check_int
 from acerjax.acer.estimators import (
     CoefficientSum,
     accumulate_coefficient,
@@ -151,9 +151,7 @@ class ReplayStepSpec:
     def __post_init__(self):
         if not isinstance(self.step_rule, StepRule):
             raise ValueError(f"step_rule must be a StepRule, got {self.step_rule!r}")
-        block = self.window_block
-        if isinstance(block, bool) or not isinstance(block, int) or block < 1:
-            raise ValueError(f"window_block must be an int >= 1, got {block!r}")
+        check_int("window_block", self.window_block)
 
 
 def window_rows(

@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
+from acerjax.acer.config import check_int
 from acerjax.experiment.fingerprint import (
     config_differences,
     config_fingerprint,
@@ -345,8 +346,7 @@ class CheckpointStore:
 
     def __init__(self, directory: str | os.PathLike, *, keep: int = 2):
         """Opens (and creates) ``directory``; :meth:`save` keeps ``keep`` >= 1."""
-        if not isinstance(keep, int) or isinstance(keep, bool) or keep < 1:
-            raise ValueError(f"keep must be an int >= 1, got {keep!r}")
+        check_int("keep", keep)
         self.directory = pathlib.Path(directory).resolve()
         self._manager = ocp.CheckpointManager(
             self.directory,

@@ -17,6 +17,8 @@ from typing import IO, Any
 import numpy as np
 import tqdm
 
+from acerjax.acer.config import check_int
+
 
 class ChunkProgress:
     """Progress that :func:`~acerjax.experiment.runner.run_chunks` drives.
@@ -66,10 +68,7 @@ class ChunkProgress:
         Raises:
           ValueError: ``env_steps_per_chunk`` < 1.
         """
-        if not isinstance(env_steps_per_chunk, int) or env_steps_per_chunk < 1:
-            raise ValueError(
-                f"env_steps_per_chunk must be an int >= 1, got {env_steps_per_chunk!r}"
-            )
+        check_int("env_steps_per_chunk", env_steps_per_chunk)
         self.env_steps_per_chunk = env_steps_per_chunk
         self.stats_fn = stats_fn
         self.fraction_fn = fraction_fn

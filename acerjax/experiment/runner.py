@@ -28,6 +28,7 @@ from typing import Any, Generic, TypeVar
 import jax
 import jax.numpy as jnp
 
+from acerjax.acer.config import check_int
 from acerjax.experiment.checkpoint import CheckpointStore, check_config
 from acerjax.experiment.progress import ChunkProgress
 from acerjax.experiment.sharding import sync_processes
@@ -121,9 +122,8 @@ def run_chunks(
       >>> int(result.carry), result.resumed_from, result.chunks_run
       (3, None, 3)
     """
-    for name, value in (("total_chunks", total_chunks), ("keep", keep)):
-        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-            raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+    check_int("total_chunks", total_chunks)
+    check_int("keep", keep)
     observe = observe or (lambda metrics: metrics)
 
     def committed(chunk, carry, metrics):

@@ -23,6 +23,8 @@ from jax._src import distributed as jax_distributed  # the coordination client
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from acerjax.acer.config import check_int
+
 LEARNER_AXIS = "learners"
 
 PyTree = TypeVar("PyTree")
@@ -75,8 +77,7 @@ def pad_learners(tree: PyTree, multiple: int) -> tuple[PyTree, int]:
       >>> padded["x"].tolist(), real
       ([0, 1, 2, 3, 4, 4, 4, 4], 5)
     """
-    if not isinstance(multiple, int) or multiple < 1:
-        raise ValueError(f"multiple must be an int >= 1, got {multiple!r}")
+    check_int("multiple", multiple)
     real = _num_learners(tree)
     pad = -real % multiple
     if pad == 0:

@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from acerjax.acer import AcerConfig, hparam_grid, make_learner, validate_hparams
+from acerjax.acer.config import check_int
 from acerjax.analysis import CURVE_COLUMNS, learning_curves, plot_sweep
 from acerjax.analysis.curves import read_curves_csv, reward_per_step
 from acerjax.experiment.csvlog import CsvLogger, merge_logs
@@ -84,13 +85,9 @@ class SweepSpec:
 
     def __post_init__(self):
         for field in ("seeds", "env_steps", "chunk_steps"):
-            value = getattr(self, field)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{field} must be an int >= 1, got {value!r}")
-        if self.episodes is not None and not (
-            isinstance(self.episodes, int) and self.episodes >= 1
-        ):
-            raise ValueError(f"episodes must be None or an int >= 1: {self.episodes}")
+            check_int(field, getattr(self, field))
+        if self.episodes is not None:
+            check_int("episodes", self.episodes)
         if self.episodes is not None and self.episodes > self.config.max_episodes:
             raise ValueError(
                 f"episodes={self.episodes} exceeds config.max_episodes="
