@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from acerjax.acer.config import AcerHParams, canonicalize_hparams
+from acerjax.acer.config import AcerHParams, canonicalize_hparams, check_int
 
 
 def setting_name(hparams: AcerHParams) -> str:
@@ -73,8 +73,7 @@ def hparam_grid(
     References:
       Wawrzyński & Tanwani (2013), Section 6.1.3 (constant step-sizes 10⁻²–10⁻⁴).
     """
-    if num_seeds < 1:
-        raise ValueError(f"num_seeds must be >= 1, got {num_seeds}")
+    check_int("num_seeds", num_seeds)
     settings = []
     if include_fixed_point:
         settings.append(base.replace(use_fixed_point=True))

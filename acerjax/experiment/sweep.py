@@ -105,25 +105,6 @@ class SweepSpec:
     def total_chunks(self) -> int:
         return math.ceil(self.env_steps / self.chunk_steps)
 
-    def fingerprint(self) -> dict:
-        """What a checkpoint must have been written under to be resumed."""
-        c = self.config
-        return {
-            "name": self.name,
-            "env": type(c.env).__name__,
-            "config": {
-                f.name: repr(getattr(c, f.name))
-                for f in dataclasses.fields(c)
-                if f.name not in ("env", "num_env_steps")
-            },
-            "constants": list(self.constants),
-            "include_fixed_point": self.include_fixed_point,
-            "seeds": self.seeds,
-            "episodes": self.episodes,
-            "chunk_steps": self.chunk_steps,
-            "seed": self.seed,
-        }
-
 
 @dataclasses.dataclass(frozen=True)
 class SweepResult:
@@ -313,7 +294,22 @@ class ChunkView:
 
 def checkpoint_config(spec: SweepSpec, batch: SweepBatch) -> dict:
     """What a checkpoint must have been written under to be resumed."""
-    config = spec.fingerprint()
+    c = spec.config
+    config = {
+        "name": spec.name,
+        "env": type(c.env).__name__,
+        "config": {
+            f.name: repr(getattr(c, f.name))
+            for f in dataclasses.fields(c)
+            if f.name not in ("env", "num_env_steps")
+        },
+        "constants": list(spec.constants),
+        "include_fixed_point": spec.include_fixed_point,
+        "seeds": spec.seeds,
+        "episodes": spec.episodes,
+        "chunk_steps": spec.chunk_steps,
+        "seed": spec.seed,
+    }
     if batch.num_padded != batch.num:
         # The carry's shape holds the padding: a checkpoint resumes only on a
         # device count that pads to the same size (no padding is always alike).
