@@ -32,7 +32,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from acerjax.acer import AcerConfig, hparam_grid, make_learner
+from acerjax.acer import AcerConfig, hparam_grid, make_learner, validate_hparams
+from acerjax.acer.config import check_int
 from acerjax.analysis import CURVE_COLUMNS, learning_curves, plot_sweep
 from acerjax.analysis.curves import read_curves_csv, reward_per_step
 from acerjax.experiment.csvlog import CsvLogger, merge_logs
@@ -84,13 +85,9 @@ class SweepSpec:
 
     def __post_init__(self):
         for field in ("seeds", "env_steps", "chunk_steps"):
-            value = getattr(self, field)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{field} must be an int >= 1, got {value!r}")
-        if self.episodes is not None and not (
-            isinstance(self.episodes, int) and self.episodes >= 1
-        ):
-            raise ValueError(f"episodes must be None or an int >= 1: {self.episodes}")
+            check_int(field, getattr(self, field))
+        if self.episodes is not None:
+            check_int("episodes", self.episodes)
         if self.episodes is not None and self.episodes > self.config.max_episodes:
             raise ValueError(
                 f"episodes={self.episodes} exceeds config.max_episodes="
@@ -99,30 +96,14 @@ class SweepSpec:
         if any(not (c > 0) for c in self.constants):
             raise ValueError(f"constants must be positive: {self.constants}")
         if not self.constants and not self.include_fixed_point:
-            raise ValueError("constants is empty and include_fixed_point is False")
+            raise ValueError(
+                "constants is empty and include_fixed_point is False: that leaves"
+                " nothing to run"
+            )
 
     @property
     def total_chunks(self) -> int:
         return math.ceil(self.env_steps / self.chunk_steps)
-
-    def fingerprint(self) -> dict:
-        """What a checkpoint must have been written under to be resumed."""
-        c = self.config
-        return {
-            "name": self.name,
-            "env": type(c.env).__name__,
-            "config": {
-                f.name: repr(getattr(c, f.name))
-                for f in dataclasses.fields(c)
-                if f.name not in ("env", "num_env_steps")
-            },
-            "constants": list(self.constants),
-            "include_fixed_point": self.include_fixed_point,
-            "seeds": self.seeds,
-            "episodes": self.episodes,
-            "chunk_steps": self.chunk_steps,
-            "seed": self.seed,
-        }
 
 
 @dataclasses.dataclass(frozen=True)
@@ -242,7 +223,7 @@ def build_batch(spec: SweepSpec, devices: Sequence[jax.Device] | None) -> SweepB
         include_fixed_point=spec.include_fixed_point,
         num_seeds=spec.seeds,
     )
-    learner.validate(hparams)
+    validate_hparams(spec.config, hparams)
     seed_of = [i % spec.seeds for i in range(len(names))]
     seed_keys = jax.random.split(jax.random.key(spec.seed), spec.seeds)
     keys = seed_keys[jnp.asarray(seed_of)]
@@ -313,7 +294,22 @@ class ChunkView:
 
 def checkpoint_config(spec: SweepSpec, batch: SweepBatch) -> dict:
     """What a checkpoint must have been written under to be resumed."""
-    config = spec.fingerprint()
+    c = spec.config
+    config = {
+        "name": spec.name,
+        "env": type(c.env).__name__,
+        "config": {
+            f.name: repr(getattr(c, f.name))
+            for f in dataclasses.fields(c)
+            if f.name not in ("env", "num_env_steps")
+        },
+        "constants": list(spec.constants),
+        "include_fixed_point": spec.include_fixed_point,
+        "seeds": spec.seeds,
+        "episodes": spec.episodes,
+        "chunk_steps": spec.chunk_steps,
+        "seed": spec.seed,
+    }
     if batch.num_padded != batch.num:
         # The carry's shape holds the padding: a checkpoint resumes only on a
         # device count that pads to the same size (no padding is always alike).
