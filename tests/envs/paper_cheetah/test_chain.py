@@ -18,12 +18,6 @@ from acerjax.envs.paper_cheetah import chain, geometry, model, walker
 N = model.N_JOINTS
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _x64():
-    with jax.enable_x64(True):
-        yield
-
-
 @pytest.fixture(scope="module")
 def solve():
     return jax.jit(chain.solve)

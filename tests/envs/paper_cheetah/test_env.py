@@ -32,12 +32,6 @@ REPO = pathlib.Path(__file__).resolve().parents[3]
 B = 8  # the batch of every batched test: one compiled program
 
 
-@pytest.fixture(scope="module", autouse=True)
-def x64():
-    with jax.enable_x64(True):
-        yield
-
-
 @pytest.fixture(scope="module")
 def env():
     return PaperHalfCheetah()

@@ -30,12 +30,6 @@ from acerjax.envs.paper_cheetah.observation import OBS_MEAN, OBS_STD
 from acerjax.envs.paper_cheetah.walker import state_from_internal
 
 
-@pytest.fixture(scope="module", autouse=True)
-def x64():
-    with jax.enable_x64(True):
-        yield
-
-
 @pytest.fixture(scope="module")
 def functions():
     """Observation and reward of a batch of states, jitted once for the module."""

@@ -37,12 +37,6 @@ TOL = 1e-9  # pos [m] and vel [m/s], one teacher-forced step
 MAX_OUTLIERS = 3
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _x64():
-    with jax.enable_x64(True):
-        yield
-
-
 @jax.jit
 def _rollout(forced, actions, teacher, caps):
     """Scan of control_step over ``[T]``; step t starts from ``forced[t]`` where
