@@ -5,7 +5,10 @@ half-cheetah), vmapped over 1, 10, 50 and 100 learners, each timed as a
 ``lax.scan`` of ``--env-steps`` environment steps inside one jit:
 
 * ``xla``: the learner's replay loop, a scan of
-  :func:`acerjax.acer.make_replay_step` .
+  :func:`acerjax.acer.make_replay_step` with the backend's default window
+  (:func:`acerjax.acer.replay_step.default_window_block`: the whole window
+  on a GPU); ``xla_block8``: the same with the window in blocks of 8 rows
+  (the CPU's default).
 * ``fused``: :func:`acerjax.kernels.replay.fused_replay` on the kernel's own
   state layout (what a learner carrying that layout pays), the (i, K) draws
   in XLA.
@@ -68,6 +71,7 @@ from acerjax.acer import (
     replay_bits,
 )
 from acerjax.acer.replay import ReplayBuffer
+from acerjax.acer.replay_step import WINDOW_BLOCK
 from acerjax.envs.base import DiscreteActions
 from acerjax.kernels.replay import fused_replay
 from acerjax.kernels.replay_layout import (
@@ -127,13 +131,13 @@ def make_programs(sizes: Sizes, learners: int, env_steps: int, interpret: bool):
     S = sizes.comp_steps
     hp = canonicalize_hparams(AcerHParams(rho=sizes.rho, use_fixed_point=True))
     hps = jax.tree.map(lambda x: jnp.broadcast_to(x, (learners,)), hp)
-    step = make_replay_step(
-        ReplayStepSpec(
-            networks=nets,
-            policy=policy,
-            k_max=k_max,
+    # The backend's default window (whole window on a GPU) and blocks of 8.
+    steps = {
+        name: make_replay_step(
+            ReplayStepSpec(networks=nets, policy=policy, k_max=k_max, window_block=b)
         )
-    )
+        for name, b in (("xla", None), ("xla_block8", WINDOW_BLOCK))
+    }
     spec = make_spec(
         nets, policy, k_max=k_max, capacity=sizes.buffer_size, num_steps=S, hparams=hp
     )
@@ -149,17 +153,20 @@ def make_programs(sizes: Sizes, learners: int, env_steps: int, interpret: bool):
     )  # [E, L, S, 2]
     num = jnp.full((learners,), S, jnp.int32)
 
-    def xla_loop(agent, buffer, bits_l, h):
-        def body(agent, b):
-            return step(agent, buffer, b, jnp.bool_(True), h)[0], None
+    def make_xla(step):
+        def xla_loop(agent, buffer, bits_l, h):
+            def body(agent, b):
+                return step(agent, buffer, b, jnp.bool_(True), h)[0], None
 
-        return jax.lax.scan(body, agent, bits_l)[0]
+            return jax.lax.scan(body, agent, bits_l)[0]
 
-    def xla(agents, buffers, bits):
-        def env_step(agents, b):
-            return jax.vmap(xla_loop)(agents, buffers, b, hps), None
+        def xla(agents, buffers, bits):
+            def env_step(agents, b):
+                return jax.vmap(xla_loop)(agents, buffers, b, hps), None
 
-        return jax.lax.scan(env_step, agents, bits)[0]
+            return jax.lax.scan(env_step, agents, bits)[0]
+
+        return jax.jit(xla)
 
     def fused_convert(agents, buffers, bits):
         def env_step(agents, b):
@@ -224,7 +231,10 @@ def make_programs(sizes: Sizes, learners: int, env_steps: int, interpret: bool):
 
     fused_state = jax.jit(jax.vmap(lambda a: pack_agent(spec, nets, a)))(agents)
     programs = {
-        "xla": (jax.jit(xla), (agents, buffers, bits)),
+        **{
+            name: (make_xla(step), (agents, buffers, bits))
+            for name, step in steps.items()
+        },
         "fused": (jax.jit(fused), (fused_state, buffers, bits)),
         "fused_convert": (jax.jit(fused_convert), (agents, buffers, bits)),
         "floor": (jax.jit(floor), (agents, buffers, bits)),
@@ -303,7 +313,9 @@ def main() -> None:
     parser.add_argument("--learners", default="50,1,10,100")
     parser.add_argument("--env-steps", type=int, default=5)
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--programs", default="fused,xla,floor,fused_convert")
+    parser.add_argument(
+        "--programs", default="fused,xla,xla_block8,floor,fused_convert"
+    )
     parser.add_argument("--deadline", type=float, default=float("inf"))
     parser.add_argument("--interpret", action="store_true")
     parser.add_argument("--json", default=None)
@@ -388,7 +400,7 @@ def main() -> None:
                 moved = n * (2 * 16 * params + 2 * rows_eval * spec.row_size * 4)
                 row["fused_flops_per_s"] = total / row["fused_s"]
                 row["fused_bytes_per_s"] = moved / row["fused_s"]
-            for name in ("xla", "fused", "fused_convert"):
+            for name in ("xla", "xla_block8", "fused", "fused_convert"):
                 if f"{name}_s" in row and "floor_s" in row:
                     row[f"{name}_over_floor"] = row[f"{name}_s"] / row["floor_s"]
             rows.append(row)

@@ -28,6 +28,10 @@ import datetime
 import json
 import os
 import pathlib
+import re
+import shutil
+import subprocess
+import tempfile
 
 # Deviceless compiles on a machine without CUDA libraries: the CUDA
 # plugin's start-up check of cuDNN/cuBLAS would disable it, and compiling
@@ -67,6 +71,70 @@ def on_device(tree, device: jax.Device):
 def compiled_hlo(fn, inputs, device: jax.Device) -> str:
     """Optimized HLO text of ``fn`` compiled for ``device`` at ``inputs``' shapes."""
     return fn.lower(*on_device(inputs, device)).compile().as_text()
+
+
+_PTXAS_FUNCTION = re.compile(r"Function properties for (\S+)")
+_PTXAS_FRAME = re.compile(
+    r"(\d+) bytes stack frame, (\d+) bytes spill stores, (\d+) bytes spill loads"
+)
+_PTXAS_USED = re.compile(r"Used (\d+) registers(?:.*?(\d+) bytes smem)?")
+
+
+def ptxas_path() -> str:
+    """``ptxas`` of the CUDA compiler wheel (``nvidia-cuda-nvcc-cu12``), or PATH's."""
+    try:
+        import nvidia.cuda_nvcc as nvcc
+
+        candidate = pathlib.Path(next(iter(nvcc.__path__))) / "bin" / "ptxas"
+        if candidate.exists():
+            return str(candidate)
+    except ImportError:
+        pass
+    found = shutil.which("ptxas")
+    if found is None:
+        raise FileNotFoundError("ptxas: pip install nvidia-cuda-nvcc-cu12")
+    return found
+
+
+def kernel_resources(fn, inputs, device: jax.Device, arch: str = "sm_90a") -> dict:
+    """Registers, stack and spills of every GPU kernel of ``fn``, by name.
+
+    Compiles ``fn`` for ``device`` with XLA's dump switched on, then runs
+    ``ptxas -v`` on the PTX XLA wrote (the card's own assembler would
+    report the same for this architecture). Returns ``{kernel: {"registers",
+    "stack_bytes", "spill_store_bytes", "spill_load_bytes", "smem_bytes"}}``.
+    """
+    with tempfile.TemporaryDirectory() as dump:
+        fn.lower(*on_device(inputs, device)).compile(
+            compiler_options={"xla_dump_to": dump}
+        )
+        report = {}
+        for ptx in sorted(pathlib.Path(dump).glob("*.ptx")):
+            if not ptx.read_text().strip():
+                continue
+            out = subprocess.run(
+                [ptxas_path(), f"-arch={arch}", "-v", str(ptx), "-o", os.devnull],
+                capture_output=True,
+                text=True,
+                check=True,
+            ).stderr
+            name = None
+            for line in out.splitlines():
+                if m := _PTXAS_FUNCTION.search(line):
+                    name = m.group(1)
+                    report[name] = {}
+                elif name and (m := _PTXAS_FRAME.search(line)):
+                    stack, stores, loads = (int(x) for x in m.groups())
+                    report[name].update(
+                        stack_bytes=stack,
+                        spill_store_bytes=stores,
+                        spill_load_bytes=loads,
+                    )
+                elif name and (m := _PTXAS_USED.search(line)):
+                    report[name].update(
+                        registers=int(m.group(1)), smem_bytes=int(m.group(2) or 0)
+                    )
+    return report
 
 
 def count_kernels(

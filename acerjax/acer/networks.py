@@ -44,13 +44,13 @@ class MLP(nn.Module):
     @nn.compact
     def __call__(self, x: ArrayLike) -> jax.Array:
         """``[..., in] -> [..., out]``."""
-        normal = nn.initializers.normal(stddev=1.0)
-        h = nn.Dense(self.hidden, kernel_init=normal, bias_init=normal, name="hidden")(
-            x
-        )
+        normal, zeros = nn.initializers.normal(stddev=1.0), nn.initializers.zeros
+        # Full float32 dots: a GPU would use TF32 by default, 10 mantissa
+        # bits, and the fixed point's decisions then flip by rounding.
+        dense = functools.partial(nn.Dense, precision=jax.lax.Precision.HIGHEST)
+        h = dense(self.hidden, kernel_init=normal, bias_init=normal, name="hidden")(x)
         h = ACTIVATIONS[self.activation](h)
-        zeros = nn.initializers.zeros
-        return nn.Dense(self.out, kernel_init=zeros, bias_init=zeros, name="output")(h)
+        return dense(self.out, kernel_init=zeros, bias_init=zeros, name="output")(h)
 
 
 def make_mlp(hidden: int, out: int, activation: str = "tanh") -> MLP:

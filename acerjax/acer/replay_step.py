@@ -50,7 +50,21 @@ from acerjax.acer.replay import ReplayBuffer, Window, offset_from_bits, read_win
 from acerjax.acer.step_rules import DEFAULT_STEP_RULE, StepRule
 
 WINDOW_BLOCK = 8
-"""Window rows per block (``docs/bench_replay.md`` compares block sizes)."""
+"""Window rows per block on a CPU (``docs/bench_replay.md`` compares block sizes)."""
+
+
+def default_window_block(k_max: int, backend: str | None = None) -> int:
+    """Window rows per block for ``backend`` (default: JAX's default backend).
+
+    On a CPU the window is evaluated in blocks of :data:`WINDOW_BLOCK` rows
+    while rows count (K has mean ρ/(1 − ρ) against K_max + 1 rows). On a
+    GPU each trip of that loop costs launches and a host round trip, so
+    the whole window (K_max + 1 rows) is one block, with no loop: measured
+    2.5× faster for the half-cheetah's replay step on an H100
+    (``docs/kernels.md``).
+    """
+    backend = backend or jax.default_backend()
+    return k_max + 1 if backend == "gpu" else WINDOW_BLOCK
 
 
 @struct.dataclass
@@ -139,18 +153,23 @@ class ReplayStepSpec:
       step_rule: how θ and ν move given g (and g* if the rule has an
         anchor); :mod:`acerjax.acer.step_rules`.
       window_block: window rows the networks are evaluated on per loop
-        iteration (same z for every value up to rounding).
+        iteration (same z for every value up to rounding); ``None``:
+        :func:`default_window_block` for the default backend, fixed when the
+        spec is made.
     """
 
     networks: AcerNetworks
     policy: Policy
     k_max: int
     step_rule: StepRule = DEFAULT_STEP_RULE
-    window_block: int = WINDOW_BLOCK
+    window_block: int | None = None
 
     def __post_init__(self):
         if not isinstance(self.step_rule, StepRule):
             raise ValueError(f"step_rule must be a StepRule, got {self.step_rule!r}")
+        if self.window_block is None:
+            block = default_window_block(self.k_max)
+            object.__setattr__(self, "window_block", block)
         check_int("window_block", self.window_block)
 
 
@@ -175,7 +194,8 @@ def _sum_over_window(spec, window, truncation, hparams, terms, shape, extra):
     Blocks at start = 0, B, 2B, … run in a ``lax.while_loop`` that stops
     after the block holding row K or an episode end (``acc.alive`` false).
     Under ``vmap`` the loop runs until every learner is done; a learner that
-    is done keeps its carry.
+    is done keeps its carry. A window of one block is evaluated once, with
+    no loop.
     """
     block = spec.window_block
 
@@ -207,7 +227,10 @@ def _sum_over_window(spec, window, truncation, hparams, terms, shape, extra):
         return start + block, acc, extra
 
     carry = (jnp.int32(0), CoefficientSum.empty(shape), extra)
-    _, acc, extra = jax.lax.while_loop(more_rows, next_block, carry)
+    if window.ended.shape[0] == block:
+        _, acc, extra = next_block(carry)
+    else:
+        _, acc, extra = jax.lax.while_loop(more_rows, next_block, carry)
     return acc.z, extra
 
 

@@ -45,16 +45,19 @@ def _needs_cuda_plugin():
 
 
 def _h100():
+    return _gpu_kernels().target_device(str(H100))
+
+
+def _gpu_kernels():
     sys.path.insert(0, str(H100.parents[1]))  # experiments/
     try:
-        from gpu_kernels import target_device
+        import gpu_kernels
     finally:
         sys.path.remove(str(H100.parents[1]))
-    return target_device(str(H100))
+    return gpu_kernels
 
 
-def _compiled_text(spec: FusedReplaySpec, learners: int) -> str:
-    device = _h100()
+def _call_and_args(spec: FusedReplaySpec, learners: int, device):
     sharding = jax.sharding.SingleDeviceSharding(device)
 
     def shape(s, dtype=jnp.float32):
@@ -76,7 +79,12 @@ def _compiled_text(spec: FusedReplaySpec, learners: int) -> str:
         shape((learners, NUM_HYPER_SLOTS)),
     )
     # The state is donated, as a learner carrying it would: outputs alias it.
-    call = jax.jit(lambda *a: fused_replay(spec, *a), donate_argnums=0)
+    return jax.jit(lambda *a: fused_replay(spec, *a), donate_argnums=0), args
+
+
+def _compiled_text(spec: FusedReplaySpec, learners: int) -> str:
+    device = _h100()
+    call, args = _call_and_args(spec, learners, device)
     with jax.default_device(device):  # jax ≥ 0.11 lowers for the default device
         return call.lower(*args).compile().as_text()
 
@@ -100,3 +108,32 @@ def test_one_triton_kernel_no_copies(spec):
     assert "grid_x = 3" in text  # one program per learner
     # Donated and aliased: no copy of the state around the kernel.
     assert not re.search(r"= \S+ copy\(", text)
+
+
+# The presets' kernels at their own sizes (experiments/bench_replay.py's
+# PRESETS; launch settings as replay_layout.make_spec picks them).
+PRESET_SPECS = {
+    "octopus": FusedReplaySpec(12, 6, True, 50, 100, "tanh", 41, 10_000, 100),
+    "cheetah": FusedReplaySpec(
+        17, 6, False, 160, 160, "tanh", 87, 100_000, 30, num_warps=8
+    ),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset", sorted(PRESET_SPECS))
+def test_preset_kernels_do_not_spill(preset):
+    """ptxas (sm_90a) on the PTX XLA generates: no spill stores or loads.
+
+    The state stays in memory and streams through registers piece by piece,
+    so register use must not grow into local memory with the networks
+    (160-unit perceptrons spilled 39 KB when the state was the loop carry).
+    """
+    gpu_kernels, device = _gpu_kernels(), _h100()
+    call, args = _call_and_args(PRESET_SPECS[preset], 3, device)
+    with jax.default_device(device):
+        report = gpu_kernels.kernel_resources(call, args, device)
+    print(f"{preset}: {report}")  # registers, stack, smem: pytest -s shows them
+    kernel = report["fused_replay"]
+    assert kernel["spill_store_bytes"] == 0 and kernel["spill_load_bytes"] == 0
+    assert 0 < kernel["registers"] <= 255
