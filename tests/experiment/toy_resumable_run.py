@@ -5,10 +5,15 @@ validity mask and write position, bfloat16 parameters, NamedTuple counters, a
 per-learner hyperparameter, all vmapped over learners. The ``--die-*`` flags
 SIGKILL the process at a chosen instant of a chosen chunk, so a test can
 interrupt the run deterministically and resume it by running the same command
-without the flag.
+without the flag. SIGTERM and SIGINT stop it gracefully (the sweeps'
+:class:`StopOnSignal`): the chunk in flight is saved and logged, and the
+process exits with ``EXIT_STOPPED``; ``--sigterm-in-chunk N`` sends itself a
+SIGTERM while chunk N is in flight, ``--chunk-sleep-s`` makes every chunk last
+that long (for a signal sent from outside).
 
     python toy_resumable_run.py --workdir DIR [--die-after-save N]
-        [--die-during-save N] [--die-in-hook N]
+        [--die-during-save N] [--die-in-hook N] [--checkpoint-every-s S]
+        [--sigterm-in-chunk N] [--chunk-sleep-s S]
 
 Writes ``DIR/ckpt/`` (checkpoints), ``DIR/log.csv`` and, when the run
 completes, ``DIR/final.npz`` (every leaf of the final carry and metrics, keys
@@ -23,6 +28,7 @@ import os
 import pathlib
 import signal
 import sys
+import time
 from typing import NamedTuple
 
 import jax
@@ -136,6 +142,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--die-during-save", type=int, default=None)
     parser.add_argument("--die-in-hook", type=int, default=None)
     parser.add_argument("--keep", type=int, default=2)
+    parser.add_argument("--checkpoint-every-s", type=float, default=0.0)
+    parser.add_argument("--sigterm-in-chunk", type=int, default=None)
+    parser.add_argument("--chunk-sleep-s", type=float, default=0.0)
     args = parser.parse_args(argv)
 
     # Kill points in a save. The library is patched from here so that it
@@ -180,16 +189,32 @@ def main(argv: list[str] | None = None) -> None:
             _die()
         log.append(chunk, rows)
 
-    result = runner.run_chunks(
-        chunk_fn,
-        init_fn,
-        total_chunks=TOTAL_CHUNKS,
-        ckpt_dir=args.workdir / "ckpt",
-        config=CONFIG,
-        keep=args.keep,
-        on_chunk=on_chunk,
-        on_rewind=log.rewind,
-    )
+    def timed_chunk_fn(carry):
+        out = chunk_fn(carry)  # dispatched: the chunk is in flight
+        if isinstance(carry.counters.chunks, jax.core.Tracer):
+            return out  # run_chunks traces it for the shapes on a resume
+        if int(carry.counters.chunks[0]) == args.sigterm_in_chunk:
+            os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(args.chunk_sleep_s)
+        return out
+
+    with runner.StopOnSignal() as stop:
+        result = runner.run_chunks(
+            timed_chunk_fn,
+            init_fn,
+            total_chunks=TOTAL_CHUNKS,
+            ckpt_dir=args.workdir / "ckpt",
+            config=CONFIG,
+            keep=args.keep,
+            on_chunk=on_chunk,
+            on_rewind=log.rewind,
+            checkpoint_every_s=args.checkpoint_every_s,
+            stop_requested=stop,
+        )
+    summary = {"resumed_from": result.resumed_from, "chunks_run": result.chunks_run}
+    if result.stopped_by_request:
+        print(json.dumps(dict(summary, saved=list(result.saved))), flush=True)
+        sys.exit(runner.EXIT_STOPPED)
     flat = jax.tree_util.tree_flatten_with_path((result.carry, result.metrics))[0]
     arrays = {}
     for path, leaf in flat:
@@ -201,7 +226,6 @@ def main(argv: list[str] | None = None) -> None:
         arrays[name] = arr.reshape(-1).view(np.uint8)
         arrays[name + ":type"] = np.array(f"{arr.dtype}{list(arr.shape)}")
     np.savez(args.workdir / "final.npz", **arrays)
-    summary = {"resumed_from": result.resumed_from, "chunks_run": result.chunks_run}
     print(json.dumps(summary), flush=True)
 
 
