@@ -1,6 +1,7 @@
-"""run_chunks in-process: resume equals an uninterrupted run; refusals."""
+"""run_chunks in-process: exact resume, cadence, stop requests, refusals."""
 
 import shutil
+import signal
 
 import jax
 import jax.numpy as jnp
@@ -9,6 +10,7 @@ import pytest
 
 from acerjax.experiment import CheckpointError, run_chunks
 from acerjax.experiment import checkpoint as ckpt_module
+from acerjax.experiment.runner import StopOnSignal
 
 CONFIG = {"toy": "counter", "lr": 0.5}
 
@@ -163,3 +165,163 @@ def test_stop_when_ends_early_and_a_resumed_run_stops_at_the_same_chunk(tmp_path
     )
     assert again.resumed_from == 2 and again.chunks_run == 0
     assert _bits(again.carry) == _bits(first.carry)
+
+
+# --- wall-clock cadence and stop requests -------------------------------------
+
+
+class FakeClock:
+    """Seconds that advance only when a chunk runs (``step`` per chunk)."""
+
+    def __init__(self, step):
+        self.now, self.step = 0.0, step
+
+    def __call__(self):
+        return self.now
+
+    def chunk_fn(self, carry):
+        self.now += self.step
+        return chunk_fn(carry)
+
+
+def test_cadence_saves_when_due_and_at_the_end(reference, tmp_path):
+    ref, ref_rec = reference
+    clock = FakeClock(10.0)
+    rec = Recorder()
+    result = run_chunks(
+        clock.chunk_fn,
+        init_fn,
+        total_chunks=5,
+        ckpt_dir=tmp_path,
+        config=CONFIG,
+        keep=5,
+        on_chunk=rec.on_chunk,
+        on_rewind=rec.on_rewind,
+        checkpoint_every_s=25.0,
+        clock=clock,
+    )
+    # Chunks end at t = 10, 20, 30, 40, 50: 30 s is the first >= 25 s after
+    # the start, then the last chunk; chunks 0, 1 and 3 are only logged.
+    assert result.saved == (2, 4)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "chunk_000002",
+        "chunk_000004",
+    ]
+    assert rec.events == ref_rec.events
+    assert _bits(result.carry) == _bits(ref.carry)
+    assert not result.stopped_by_request
+
+
+def test_cadence_every_chunk_by_default(tmp_path):
+    result, _ = _run(tmp_path, 3)
+    assert result.saved == (0, 1, 2)
+
+
+def test_a_crash_between_saves_resumes_from_the_older_one(reference, tmp_path):
+    ref, ref_rec = reference
+    clock = FakeClock(10.0)
+
+    def crash_at_3(chunk, carry, metrics):
+        if chunk == 3:
+            raise RuntimeError("killed")
+
+    with pytest.raises(RuntimeError, match="killed"):
+        run_chunks(
+            clock.chunk_fn,
+            init_fn,
+            total_chunks=5,
+            ckpt_dir=tmp_path,
+            config=CONFIG,
+            on_chunk=crash_at_3,
+            checkpoint_every_s=25.0,
+            clock=clock,
+        )
+    rec = Recorder()
+    again, _ = _run(tmp_path, 5, rec, checkpoint_every_s=25.0, clock=clock)
+    # Chunk 3 died unsaved: the run rewinds to the save of chunk 2.
+    assert (again.resumed_from, again.chunks_run) == (2, 2)
+    assert rec.events[0] == ("rewind", 2)
+    assert rec.events[1:] == ref_rec.events[3:]
+    assert _bits(again.carry) == _bits(ref.carry)
+
+
+def test_a_stop_request_saves_the_chunk_in_flight_and_resume_goes_on(
+    reference, tmp_path
+):
+    ref, ref_rec = reference
+    runs = []
+
+    def request_after_1():
+        return len(runs) >= 2  # e.g. a SIGTERM while chunk 1 was in flight
+
+    def counting(carry):
+        runs.append(1)
+        return chunk_fn(carry)
+
+    first = run_chunks(
+        counting,
+        init_fn,
+        total_chunks=5,
+        ckpt_dir=tmp_path,
+        config=CONFIG,
+        checkpoint_every_s=3600.0,
+        stop_requested=request_after_1,
+    )
+    assert first.stopped_by_request and first.saved == (1,)
+    assert first.chunks_run == 2
+    second, rec = _run(tmp_path, 5, checkpoint_every_s=3600.0)
+    assert (second.resumed_from, second.chunks_run, second.saved) == (1, 3, (4,))
+    assert not second.stopped_by_request
+    assert rec.events[1:] == ref_rec.events[2:]
+    assert _bits(second.carry) == _bits(ref.carry)
+
+
+def test_a_request_at_the_last_chunk_is_a_finished_run(tmp_path):
+    result = run_chunks(
+        chunk_fn,
+        init_fn,
+        total_chunks=2,
+        ckpt_dir=tmp_path,
+        config=CONFIG,
+        stop_requested=lambda: True,
+    )
+    assert result.chunks_run == 1 and result.stopped_by_request
+    result = run_chunks(
+        chunk_fn,
+        init_fn,
+        total_chunks=2,
+        ckpt_dir=tmp_path,
+        config=CONFIG,
+        stop_requested=lambda: True,
+    )
+    assert result.chunks_run == 1 and not result.stopped_by_request
+
+
+@pytest.mark.parametrize("value", [-1.0, float("nan"), float("inf"), "60", True])
+def test_bad_cadence_names_the_field(tmp_path, value):
+    with pytest.raises(ValueError, match="checkpoint_every_s"):
+        run_chunks(
+            chunk_fn,
+            init_fn,
+            total_chunks=2,
+            ckpt_dir=tmp_path,
+            config=CONFIG,
+            checkpoint_every_s=value,
+        )
+
+
+def test_stop_on_signal_takes_the_first_signal_and_restores_the_handlers():
+    before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
+    with StopOnSignal() as stop:
+        assert signal.getsignal(signal.SIGINT) == stop._handle
+        assert not stop()
+        signal.raise_signal(signal.SIGINT)
+        assert stop() and stop.signum == signal.SIGINT
+        # The previous handlers are back: a second signal acts as before.
+        assert (
+            signal.getsignal(signal.SIGTERM),
+            signal.getsignal(signal.SIGINT),
+        ) == before
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGINT)
+    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
