@@ -25,7 +25,12 @@ from acerjax.experiment.fingerprint import (
     describe_config,
 )
 from acerjax.experiment.progress import ChunkProgress
-from acerjax.experiment.runner import RunResult, run_chunks
+from acerjax.experiment.runner import (
+    EXIT_STOPPED,
+    RunResult,
+    StopOnSignal,
+    run_chunks,
+)
 from acerjax.experiment.sharding import (
     gather,
     learner_mesh,
@@ -42,7 +47,9 @@ __all__ = [
     "CheckpointStore",
     "ChunkProgress",
     "CsvLogger",
+    "EXIT_STOPPED",
     "RunResult",
+    "StopOnSignal",
     "check_config",
     "config_differences",
     "config_fingerprint",

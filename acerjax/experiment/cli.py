@@ -5,6 +5,11 @@ flags, how to build a :class:`~acerjax.experiment.sweep.SweepSpec` from the
 flags); :meth:`SweepScript.main` parses and checks the flags (bad input is one
 line on stderr and exit status 2, naming the flag), runs or resumes the sweep
 and prints where the results went, the fixed point's verdicts and the time.
+
+Exit status: 0 the sweep is done; 2 bad flags or a checkpoint of another
+configuration; 75 (:data:`~acerjax.experiment.runner.EXIT_STOPPED`) stopped by
+SIGTERM or SIGINT after saving the chunk in flight: run the same command again
+to go on.
 """
 
 from __future__ import annotations
@@ -69,6 +74,19 @@ def step_size(text: str) -> float:
     return value
 
 
+def seconds(text: str) -> float:
+    """An argparse type: a finite number of seconds >= 0, e.g. ``180``."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a number of seconds, got {text!r}"
+        ) from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
 def pick(args: argparse.Namespace, size: Mapping[str, Any], name: str) -> Any:
     """The flag ``name`` if given, else the size preset's value."""
     value = getattr(args, name)
@@ -117,7 +135,15 @@ class SweepScript:
             help="replay steps per env step at most (0: no replay, nothing learnt)",
         )
         p.add_argument(
-            "--chunk-steps", type=positive_int, help="env steps per checkpoint"
+            "--chunk-steps",
+            type=positive_int,
+            help="env steps per jitted chunk (the grain of the log and of a stop)",
+        )
+        p.add_argument(
+            "--checkpoint-every-s",
+            type=seconds,
+            help="wall-clock seconds between checkpoints (0: every chunk; "
+            "default the sweep's, 180); the end and a stop are saved as well",
         )
         p.add_argument(
             "--replay-impl",
@@ -166,7 +192,12 @@ class SweepScript:
                 p.error(f"argument {flag}: {path} is a file, not a folder")
         maybe_initialize_distributed()
         try:
-            return args, self.build_spec(args, self.sizes[args.size]), out
+            spec = self.build_spec(args, self.sizes[args.size])
+            if args.checkpoint_every_s is not None:
+                spec = dataclasses.replace(
+                    spec, checkpoint_every_s=args.checkpoint_every_s
+                )
+            return args, spec, out
         except ValueError as e:  # a combination of flags the spec refuses
             p.error(str(e))
 
@@ -175,8 +206,13 @@ class SweepScript:
 
         Returns:
           The :class:`~acerjax.experiment.sweep.SweepResult`.
+
+        Raises:
+          SystemExit: status 2 (bad flags, a foreign checkpoint), or
+            ``EXIT_STOPPED`` after the report of a sweep a signal stopped.
         """
         from acerjax.experiment.checkpoint import CheckpointError
+        from acerjax.experiment.runner import EXIT_STOPPED
         from acerjax.experiment.sharding import is_primary
         from acerjax.experiment.sweep import run_sweep  # keeps --help fast
 
@@ -199,6 +235,8 @@ class SweepScript:
         if is_primary():
             report = sweep_report(result, wall_seconds=time.perf_counter() - start)
             print(report, file=file or sys.stdout, flush=True)
+        if result.stopped_by_request:
+            sys.exit(EXIT_STOPPED)
         return result
 
 
@@ -240,6 +278,13 @@ def sweep_report(result, *, wall_seconds: float, stages: int = 4) -> str:
         f"wall time {_duration(wall_seconds)} ({result.chunks_run} chunks run"
         f"{resumed}; sweep {_duration(result.wall_seconds)})",
     ]
+    if result.stopped_by_request:
+        from acerjax.experiment.runner import EXIT_STOPPED
+
+        lines += [
+            "stopped by a signal: the chunk in flight was saved; run the same "
+            f"command again to go on (exit status {EXIT_STOPPED})"
+        ]
     return "\n".join(lines)
 
 

@@ -56,6 +56,8 @@ Metrics = Any
 # success (0), argparse's errors (2), ``timeout``'s 124 and death by a signal
 # (128 + n): run the same command again to go on.
 EXIT_STOPPED = 75
+# What a graceful stop answers to: ``timeout``'s signal, and Ctrl-C.
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
 
 class StopOnSignal:
@@ -75,7 +77,7 @@ class StopOnSignal:
       (True, True)
     """
 
-    def __init__(self, signals: Sequence[int] = (signal.SIGTERM, signal.SIGINT)):
+    def __init__(self, signals: Sequence[int] = STOP_SIGNALS):
         self.signals = tuple(signals)
         self.signum: int | None = None
         self._previous: dict[int, Any] = {}

@@ -5,11 +5,15 @@ of learners (``acerjax.acer.hparam_grid``) advanced together by one jitted
 ``vmap``ped chunk of environment steps, sharded over every device (padded
 with copies of the last learner, dropped from every output;
 ``docs/scaling.md``). Seed ``k`` of every setting starts from the same key
-(common random numbers). After each chunk the carry is checkpointed and the
-episodes the chunk finished go to ``{name}_curves.csv`` (with several
-processes, each logs its own learners to ``{name}_curves.p{k}.csv``, merged
-at the end); rerunning the same command resumes. The run ends when every
-learner has finished ``episodes`` episodes, or after ``env_steps`` steps.
+(common random numbers). After each chunk the episodes it finished go to
+``{name}_curves.csv`` (with several processes, each logs its own learners to
+``{name}_curves.p{k}.csv``, merged at the end); the carry is checkpointed
+every ``checkpoint_every_s`` seconds, at the end and when the process is told
+to stop (SIGTERM or SIGINT: the chunk in flight is finished and saved, the run
+returns ``stopped_by_request``, the scripts exit with
+:data:`~acerjax.experiment.runner.EXIT_STOPPED`); rerunning the same command
+resumes. The run ends when every learner has finished ``episodes`` episodes,
+or after ``env_steps`` steps.
 
 :func:`run_sweep` is named steps: :func:`build_batch`,
 :func:`compile_programs`, then :func:`~acerjax.experiment.runner.run_chunks`
@@ -38,7 +42,13 @@ from acerjax.analysis import CURVE_COLUMNS, learning_curves, plot_sweep
 from acerjax.analysis.curves import read_curves_csv, reward_per_step
 from acerjax.experiment.csvlog import CsvLogger, merge_logs
 from acerjax.experiment.progress import ChunkProgress
-from acerjax.experiment.runner import RunResult, run_chunks
+from acerjax.experiment.runner import (
+    STOP_SIGNALS,
+    RunResult,
+    StopOnSignal,
+    check_seconds,
+    run_chunks,
+)
 from acerjax.experiment.sharding import (
     gather,
     is_primary,
@@ -70,7 +80,15 @@ class SweepSpec:
       episodes: stop once every learner finished this many episodes (and log
         only those); ``None`` runs ``env_steps`` steps.
       env_steps: the most environment steps per learner.
-      chunk_steps: environment steps per jitted chunk (one checkpoint each).
+      chunk_steps: environment steps per jitted chunk: the grain of the log,
+        of the progress and of a graceful stop.
+      checkpoint_every_s: wall-clock seconds between checkpoints (0: after
+        every chunk); the last chunk and a stopped run's are saved as well. A
+        kill -9 loses the chunks since the last save, which the resumed run
+        computes again. It does not change the results (it is no part of the
+        checkpoint's configuration).
+      stop_on_signal: SIGTERM and SIGINT stop the run after the chunk in
+        flight, saved (:class:`~acerjax.experiment.runner.StopOnSignal`).
     """
 
     name: str
@@ -82,10 +100,13 @@ class SweepSpec:
     env_steps: int = 120_000
     chunk_steps: int = 2_000
     seed: int = 0
+    checkpoint_every_s: float = 180.0
+    stop_on_signal: bool = True
 
     def __post_init__(self):
         for field in ("seeds", "env_steps", "chunk_steps"):
             check_int(field, getattr(self, field))
+        check_seconds("checkpoint_every_s", self.checkpoint_every_s)
         if self.episodes is not None:
             check_int("episodes", self.episodes)
         if self.episodes is not None and self.episodes > self.config.max_episodes:
@@ -112,7 +133,9 @@ class SweepResult:
 
     ``metrics`` holds the final metrics of the learners ``learners`` (indices
     into ``names``): every learner with one process, this process's own with
-    several. ``figures`` is empty on processes other than 0.
+    several. ``figures`` is empty on processes other than 0, and on a run
+    stopped by a signal (``stopped_by_request``: rerun it to go on), whose
+    CSV and summary hold the chunks done so far.
     """
 
     csv_path: pathlib.Path
@@ -124,6 +147,7 @@ class SweepResult:
     chunks_run: int
     resumed_from: int | None
     learners: list[int] = dataclasses.field(default_factory=list)
+    stopped_by_request: bool = False
 
 
 def _learner_stats(metrics):
@@ -434,15 +458,16 @@ def finish(
         if jax.process_count() > 1:
             merge_process_curves(out, spec.name, jax.process_count())
         s, names = view.stats, batch.names
-        figures = plot_sweep(
-            learning_curves(read_curves_csv(csv_path), smooth=smooth),
-            out / "figures",
-            prefix=spec.name,
-            with_success=spec.episodes is not None,
-            with_reward_per_step=spec.episodes is None,
-            diverged=all_faulted(names, s["fault"]),
-            title=figure_title(spec, batch, smooth),
-        )
+        if not result.stopped_by_request:  # a stopped run's time is up
+            figures = plot_sweep(
+                learning_curves(read_curves_csv(csv_path), smooth=smooth),
+                out / "figures",
+                prefix=spec.name,
+                with_success=spec.episodes is not None,
+                with_reward_per_step=spec.episodes is None,
+                diverged=all_faulted(names, s["fault"]),
+                title=figure_title(spec, batch, smooth),
+            )
         ran = s["count"][~s["fault"]]  # a frozen learner stops counting
         summary = {
             "settings": list(dict.fromkeys(names)),
@@ -456,6 +481,10 @@ def finish(
             "chunk_seconds": [round(float(t), 3) for t in chunk_seconds],
             "chunks_run_this_process": result.chunks_run,
             "resumed_from_chunk": result.resumed_from,
+            "stopped_by_request": result.stopped_by_request,
+            "checkpoints_saved": list(result.saved),
+            "checkpoint_every_s": spec.checkpoint_every_s,
+            "checkpoint_seconds": round(result.save_seconds, 3),
             "device": str(batch.mesh.devices.flat[0]),
             "device_count": batch.mesh.size,
             "process_count": jax.process_count(),
@@ -473,6 +502,7 @@ def finish(
         chunks_run=result.chunks_run,
         resumed_from=result.resumed_from,
         learners=view.learners,
+        stopped_by_request=result.stopped_by_request,
     )
 
 
@@ -522,20 +552,23 @@ def run_sweep(
         log_chunk(log, spec, batch, chunk, view)
 
     start = time.perf_counter()
-    result = run_chunks(
-        chunk_fn,
-        init_fn,
-        total_chunks=spec.total_chunks,
-        ckpt_dir=ckpt,
-        config=checkpoint_config(spec, batch),
-        observe=observe,
-        on_chunk=on_chunk,
-        on_rewind=log.rewind,
-        progress=make_progress(spec, batch, progress),
-        stop_when=lambda view: should_stop(spec, view),
-        place=lambda carry: shard_learners(carry, batch.mesh),
-        sharding=batch.sharding,
-    )
+    with StopOnSignal(STOP_SIGNALS if spec.stop_on_signal else ()) as stop:
+        result = run_chunks(
+            chunk_fn,
+            init_fn,
+            total_chunks=spec.total_chunks,
+            ckpt_dir=ckpt,
+            config=checkpoint_config(spec, batch),
+            observe=observe,
+            on_chunk=on_chunk,
+            on_rewind=log.rewind,
+            progress=make_progress(spec, batch, progress),
+            stop_when=lambda view: should_stop(spec, view),
+            place=lambda carry: shard_learners(carry, batch.mesh),
+            sharding=batch.sharding,
+            checkpoint_every_s=spec.checkpoint_every_s,
+            stop_requested=stop,
+        )
     return finish(
         spec,
         batch,

@@ -103,6 +103,7 @@ def toy_sweep_spec(env_steps: int, chunk: int = 200):
         env_steps=env_steps,
         chunk_steps=chunk,
         seed=7,
+        checkpoint_every_s=0.0,  # every chunk: the tests count checkpoints
     )
 
 

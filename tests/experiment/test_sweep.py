@@ -25,6 +25,7 @@ def _spec():
         episodes=EPISODES,
         env_steps=3000,
         chunk_steps=100,
+        checkpoint_every_s=0.0,  # every chunk: a test drops the newest ones
     )
 
 
@@ -138,3 +139,78 @@ def test_rerun_with_other_flags_is_one_line_naming_the_fields(full_run, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "different configuration" in err
     assert "seeds: 2 -> 3" in err
+
+
+def test_a_signal_stops_the_script_with_status_75_and_the_rerun_goes_on(
+    full_run, tmp_path, monkeypatch, capsys
+):
+    import dataclasses
+    import json
+    import os
+    import signal
+
+    from acerjax.experiment import sweep
+    from acerjax.experiment.cli import SweepScript
+    from acerjax.experiment.runner import EXIT_STOPPED
+
+    out_full, _ = full_run
+    out = tmp_path / "sweep"
+    # Saves only at a stop and at the end: the stop's checkpoint is the one
+    # the rerun resumes from.
+    spec = dataclasses.replace(_spec(), checkpoint_every_s=3600.0)
+    script = SweepScript(
+        name="toy",
+        description="toy",
+        sizes={"small": {}},
+        add_flags=lambda p: None,
+        build_spec=lambda args, size: spec,
+    )
+    log_chunk = sweep.log_chunk
+
+    def signalled_while_logging_chunk_1(log, spec, batch, chunk, view):
+        log_chunk(log, spec, batch, chunk, view)
+        if chunk == 1:
+            # Between chunks: the next one runs, is saved, and the run stops.
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(sweep, "log_chunk", signalled_while_logging_chunk_1)
+    argv = ["--out", str(out), "--no-progress"]
+    with pytest.raises(SystemExit) as info:
+        script.main(argv)
+    assert info.value.code == EXIT_STOPPED
+    assert "run the same command again" in capsys.readouterr().out
+    summary = json.loads((out / "toy_summary.json").read_text())
+    assert summary["stopped_by_request"] and summary["checkpoints_saved"] == [2]
+    assert not (out / "figures").exists()
+    assert sorted(p.name for p in (out / "checkpoints" / "toy").iterdir()) == [
+        "chunk_000002"
+    ]
+
+    monkeypatch.setattr(sweep, "log_chunk", log_chunk)
+    result = script.main(argv)
+    assert result.resumed_from == 2 and not result.stopped_by_request
+    assert (out / "toy_curves.csv").read_bytes() == (
+        out_full / "toy_curves.csv"
+    ).read_bytes()
+    assert len(result.figures) == 6
+
+
+def test_checkpoint_every_s_is_checked_and_reaches_the_spec():
+    import dataclasses
+
+    from acerjax.experiment.cli import SweepScript
+
+    with pytest.raises(ValueError, match="checkpoint_every_s"):
+        dataclasses.replace(_spec(), checkpoint_every_s=-1.0)
+    script = SweepScript(
+        name="toy",
+        description="toy",
+        sizes={"small": {}},
+        add_flags=lambda p: None,
+        build_spec=lambda args, size: _spec(),
+    )
+    assert script.parse(["--checkpoint-every-s", "300"])[1].checkpoint_every_s == 300
+    assert script.parse([])[1].checkpoint_every_s == 0.0  # the spec's own
+    with pytest.raises(SystemExit) as info:
+        script.parse(["--checkpoint-every-s", "-5"])
+    assert info.value.code == 2
