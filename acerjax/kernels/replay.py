@@ -14,33 +14,29 @@ Grid: ``(L,)``, one program per learner; each program runs a
 ``fori_loop`` over its own ν replay steps (a per-learner bound: nothing
 runs to the batch's maximum).
 
-Where the state lives: both perceptrons' θ, θ*, G, G* stay in the output
-buffers (which alias the inputs: the state is updated in place, in L1/L2,
-never copied); the loop carries only the two fixed-point modules' scalars.
-Each use reads what it needs where it is used — a layer's weights row by row,
-the fixed-point passes piece by piece (w1 in blocks of 8 rows) — so register
-use does not grow with the networks: the half-cheetah's 160-unit
-perceptrons compile without spills, as the octopus's do
-(``tests/kernels/test_fused_replay_gpu_compile.py``). A block barrier orders
-each pass's stores before the next pass's loads. Layers are sums of outer
-products (x Wᵀ as Σ_k x_k ⊗ W_k, outputs as row reductions), not ``dot``s:
-Triton's float32 FMA dot holds every product term of a thread's outputs in
-registers. The database stays in HBM: each replay step reads only the window
-rows up to min(K, first ended row), in blocks of ``block_rows`` = R rows
-gathered at the ring's dynamic offsets, and the observations column by
-column where a layer needs them.
+Resident: both perceptrons' θ, θ*, G, G* tiles and the two fixed-point
+modules' scalars are the loop carry (registers, spilling to local memory
+where a tile is large); they are read from HBM once per launch and written
+once (the output buffers alias the inputs). The learner's database stays in
+HBM: each replay step reads only the window rows up to min(K, first ended
+row), in blocks of ``block_rows`` = R rows gathered at the ring's dynamic
+offsets. Block 0 (the sampled tuple's) is read once and its forwards serve
+the coefficients and the gradients; later blocks are read twice (under
+θ/θ* and under θ′).
 
 FLOP/byte budget per learner and replay step, with a = O H_A + H_A A and
 c = O H_C + H_C the multiply-adds of one forward of one row (padded sizes)
 and m the window rows evaluated (a multiple of R): window forwards
-2 m (3a + 6c) plus the sampled row's forwards again for the gradients;
-the two fixed-point passes ≈ 30 (P_A + P_C), P the padded parameter
-counts, and they read and write θ, θ*, G, G* once each (≈ 2 × 16 P bytes,
-from L1/L2). Octopus (O=16, H_A=64, A=8, H_C=128, R=8, m=8): ≈ 0.6 MFLOP
-and ≈ 1 KB of database rows per replay step. Half-cheetah (O=32, H=256,
-A=8, R=8, m ≈ 16 for ρ = 0.9): ≈ 4 MFLOP per replay step.
+2 m (3a + 6c) − 4 R c FLOP (block 0 needs 3 actor and 4 critic forwards,
+later blocks 3 and 6); backwards at the sampled row (as R-row contractions)
+≈ 8 R (a + c); the two fixed-point updates ≈ 30 (P_A + P_C), P the padded
+parameter counts. Octopus (O=16, H_A=64, A=8, H_C=128, R=8, m=8):
+0.21 + 0.24 + 0.12 ≈ 0.57 MFLOP and ≈ 1 KB of database rows per replay
+step; per launch and learner the state moves 2 × 16 (P_A + P_C) bytes
+≈ 125 KB. Half-cheetah (O=32, H=256, A=8, R=8, m ≈ 16 for ρ = 0.9):
+≈ 2.3 + 1.2 + 0.6 ≈ 4.1 MFLOP per replay step.
 
-Every product is a float32 multiply-add (no TF32); sizes are
+All dots are f32 at ``HIGHEST`` precision (Triton would use TF32); sizes are
 padded to powers of two with exact zeros (Triton's rule); nothing loaded is
 sliced. Off a GPU the kernel runs in Pallas interpret mode.
 
@@ -58,7 +54,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 from jax.experimental import pallas as pl
-from jax.experimental.pallas import triton as plgpu
 
 from acerjax.kernels import replay_math as rm
 
@@ -227,13 +222,10 @@ class FusedState(NamedTuple):
 
 
 class _Block(NamedTuple):
-    """Window rows ``offset + b R + [0, R)`` of one learner.
+    """Window rows ``offset + b R + [0, R)`` of one learner."""
 
-    The observations stay in the database: a layer reads them column by
-    column (``physical`` rows) where it needs them.
-    """
-
-    physical: jax.Array  # [R] int32, the rows' places in the ring
+    obs: jax.Array  # [R, O]
+    next_obs: jax.Array  # [R, O]
     action: jax.Array  # [R] (softmax) or [R, A]
     log_prob: jax.Array  # [R]
     reward: jax.Array  # [R]
@@ -241,63 +233,15 @@ class _Block(NamedTuple):
     ended: jax.Array  # [R] bool
 
 
-# Rows of the point axis of every tile ref ``[4, ...]``.
-PARAMS, ANCHOR, GRAD_SUM, ANCHOR_GRAD_SUM = range(4)
-# Rows of w1 handled together by the fixed-point passes: the widest tile is
-# streamed through registers in pieces of this many rows.
-W1_PIECE_ROWS = 8
-
-
-class _Piece(NamedTuple):
-    """A part of one leaf of a network's tiles: leaf index, first row, rows.
-
-    ``rows`` None: the whole leaf. The pieces of a network partition its
-    parameters: w1 in row slices of :data:`W1_PIECE_ROWS`, b1, w2, b2 whole.
-    """
-
-    leaf: int
-    start: jax.Array | int
-    rows: int | None
-
-
-class _Grads(NamedTuple):
-    """A gradient at the sampled tuple, as the outer products it is made of.
-
-    ∂w1 = x ⊗ ∂b1 with x the sampled observation (read piece by piece from
-    the database); ``w2`` and ``b2`` are those leaves' gradients, whole.
-    """
-
-    b1: jax.Array  # [1, H]
-    w2: jax.Array  # [H, A] (actor) or [1, H] (critic)
-    b2: jax.Array  # [1, A] (actor) or [1, 1] (critic)
-
-
-def _for_each_piece(tile: rm.Perceptron, fn, carry):
-    """``carry = fn(piece, carry)`` over the pieces of one network's tiles.
-
-    w1's row blocks go through a ``fori_loop`` (one block in registers at a
-    time: unrolled, the compiler interleaves them and spills); b1, w2, b2
-    follow whole. ``tile`` holds the padded shapes.
-    """
-    rows = min(W1_PIECE_ROWS, tile.w1[0])
-
-    def w1_block(c, carry):
-        return fn(_Piece(0, c * rows, rows), carry)
-
-    carry = jax.lax.fori_loop(0, tile.w1[0] // rows, w1_block, carry)
-    for leaf in (1, 2, 3):
-        carry = fn(_Piece(leaf, 0, None), carry)
-    return carry
-
-
-def _kernel(spec: FusedReplaySpec, interpret: bool, *refs):
+def _kernel(spec: FusedReplaySpec, *refs):
     (data_ref, meta_ref, offset_ref, trunc_ref, hyper_ref) = refs[:5]
-    scalars_in = refs[13]
-    # The state is read from the outputs, which alias the inputs (refs 5–12)
-    # and so start as their copy; every replay step updates it in place.
-    actor_ref = rm.Perceptron(*refs[14:18])  # each [4, ...]: θ, θ*, G, G*
-    critic_ref = rm.Perceptron(*refs[18:22])
-    scalars_out, ok_out = refs[22], refs[23]
+    actor_in, critic_in, scalars_in = refs[5:9], refs[9:13], refs[13]
+    actor_out, critic_out, scalars_out, ok_out = (
+        refs[14:18],
+        refs[18:22],
+        refs[22],
+        refs[23],
+    )
     R = spec.block_rows
     obs_size, out_size = spec.observation_size, spec.action_size
     cols = spec.columns()
@@ -305,7 +249,6 @@ def _kernel(spec: FusedReplaySpec, interpret: bool, *refs):
     options = dict(
         scaling=spec.scaling, hbar_floor=spec.hbar_floor, increment=spec.increment
     )
-    actor_tiles, critic_tiles = spec.tile_shapes()
 
     def hyper(name):
         return hyper_ref[HYPER_FIELDS.index(name)]
@@ -326,9 +269,10 @@ def _kernel(spec: FusedReplaySpec, interpret: bool, *refs):
     lower = rows[:, None] >= rows[None, :]
     strict_lower = rows[:, None] > rows[None, :]
     row0 = jax.lax.broadcasted_iota(jnp.int32, (R, 1), 0) == 0
+    obs_cols = jax.lax.broadcasted_iota(jnp.int32, (R, spec.obs_pad), 1)
+    obs_mask = obs_cols < obs_size
     out_cols = jax.lax.broadcasted_iota(jnp.int32, (1, spec.action_pad), 1)
     out_mask = out_cols < out_size
-    out_index = jax.lax.iota(jnp.int32, spec.action_pad)
     actor_hidden_mask = (
         jax.lax.broadcasted_iota(jnp.int32, (1, spec.actor_hidden_pad), 1)
         < spec.actor_hidden
@@ -338,11 +282,10 @@ def _kernel(spec: FusedReplaySpec, interpret: bool, *refs):
         < spec.critic_hidden
     )
 
-    def sync():
-        # Orders one pass's stores to the state before the next pass's loads
-        # by other threads of the program (interpret mode runs sequentially).
-        if not interpret:
-            plgpu.debug_barrier()
+    def load_columns(physical, first, count, cols2d, mask):
+        # Clipped indices keep every access inside the row; masked to 0.
+        index = first + jnp.minimum(cols2d, count - 1)
+        return jnp.where(mask, data_ref[physical[:, None], index], 0.0)
 
     def load_block(offset, b) -> _Block:
         logical = offset + b * R + rows
@@ -351,16 +294,17 @@ def _kernel(spec: FusedReplaySpec, interpret: bool, *refs):
             action = data_ref[physical, cols["action"]]
         else:
             a_cols = jax.lax.broadcasted_iota(jnp.int32, (R, spec.action_pad), 1)
-            # Clipped indices keep every access inside the row; masked to 0.
-            index = cols["action"] + jnp.minimum(a_cols, out_size - 1)
-            action = jnp.where(
-                a_cols < out_size, data_ref[physical[:, None], index], 0.0
+            action = load_columns(
+                physical, cols["action"], out_size, a_cols, a_cols < out_size
             )
         terminated = data_ref[physical, cols["terminated"]] > 0.5
         truncated = data_ref[physical, cols["truncated"]] > 0.5
         newest = logical == size - 1
         return _Block(
-            physical=physical,
+            obs=load_columns(physical, cols["obs"], obs_size, obs_cols, obs_mask),
+            next_obs=load_columns(
+                physical, cols["next_obs"], obs_size, obs_cols, obs_mask
+            ),
             action=action,
             log_prob=data_ref[physical, cols["log_prob"]],
             reward=data_ref[physical, cols["reward"]],
@@ -368,76 +312,30 @@ def _kernel(spec: FusedReplaySpec, interpret: bool, *refs):
             ended=terminated | truncated | newest | (logical >= size),
         )
 
-    # --- the networks, read from the state in memory where they are used.
-    # No tile-sized dot: Triton's float32 FMA dot would hold every product
-    # term of a thread's outputs in registers (255 and spills for 160-unit
-    # layers); sums of outer products and row reductions stream instead.
-    def hidden_layer(net_ref, i, physical, first, mask):
-        """σ(x W1 + b1) ``[R, H]`` for the observations at column ``first``."""
-
-        def add_column(k, acc):
-            x_k = data_ref[physical, first + k]  # [R]
-            return acc + x_k[:, None] * net_ref.w1[i, pl.ds(k, 1), :]
-
-        zero = jnp.zeros((R, mask.shape[1]), jnp.float32)
-        pre = jax.lax.fori_loop(0, obs_size, add_column, zero)
-        return rm.activate(pre + net_ref.b1[i], act, mask)
-
-    def actor_outputs(i, blk):
-        """``(hidden [R, H], μ [R, A], ln π(a) [R], π [R, A] or None)`` at θ_i."""
-        h = hidden_layer(actor_ref, i, blk.physical, cols["obs"], actor_hidden_mask)
-        mu = jnp.zeros((R, spec.action_pad), jnp.float32)
-        for a in range(out_size):
-            column = actor_ref.w2[i, :, a]  # [H]
-            mu_a = jnp.sum(h * column[None, :], axis=1)
-            mu = mu + jnp.where(out_cols == a, mu_a[:, None], 0.0)
-        mu = mu + actor_ref.b2[i]
+    def actor_outputs(p, blk):
+        """``(hidden [R, H], μ [R, A], ln π(a) [R], π [R, A] or None)`` at p."""
+        h, mu = rm.actor_forward(p, blk.obs, act, actor_hidden_mask)
         if spec.discrete:
             log_prob, probs = rm.softmax_log_prob(mu, blk.action, out_mask, temperature)
             return h, mu, log_prob, probs
         return h, mu, rm.gaussian_log_prob(mu, blk.action, sigma, out_size), None
 
-    def critic_value(i, physical, first):
-        """``(hidden [R, H], V̄ [R])`` at ν_i."""
-        h = hidden_layer(critic_ref, i, physical, first, critic_hidden_mask)
-        w2, b2 = critic_ref.w2[i], critic_ref.b2[i]
-        return h, jnp.sum(h * w2, axis=1) + jnp.sum(b2)
+    def critic_outputs(q, blk):
+        """``(hidden at s [R, H], d [R])``, d_k = r_k + γ V̄(s′_k) − V̄(s_k) at q.
 
-    def critic_outputs(i, blk):
-        """d_k = r_k + γ V̄(s′_k) − V̄(s_k) ``[R]`` at ν_i (V̄(s′_k) = 0 if terminal)."""
-        _, v = critic_value(i, blk.physical, cols["obs"])
-        _, v_next = critic_value(i, blk.physical, cols["next_obs"])
-        return blk.reward + gamma * jnp.where(blk.terminated, 0.0, v_next) - v
-
-    # --- the state in memory, piece by piece for the updates.
-    def piece_index(piece: _Piece, i):
-        if piece.rows is None:
-            return (i,)
-        return (i, pl.ds(piece.start, piece.rows), slice(None))
-
-    def load(net_ref, piece, i):
-        return net_ref[piece.leaf][piece_index(piece, i)]
-
-    def store(net_ref, piece, i, value):
-        net_ref[piece.leaf][piece_index(piece, i)] = value
-
-    def piece_grad(grads: _Grads, piece: _Piece, sample_row):
-        if piece.leaf > 0:
-            return grads[piece.leaf - 1]
-        # ∂w1 rows start … start + rows − 1: x ⊗ ∂b1 (padding rows: x = 0).
-        k = piece.start + jax.lax.iota(jnp.int32, piece.rows)
-        index = cols["obs"] + jnp.minimum(k, obs_size - 1)
-        x = jnp.where(k < obs_size, data_ref[sample_row, index], 0.0)
-        return x[:, None] * grads.b1
+        V̄(s′_k) counts as 0 where s′_k is terminal.
+        """
+        h, v = rm.critic_forward(q, blk.obs, act, critic_hidden_mask)
+        _, v_next = rm.critic_forward(q, blk.next_obs, act, critic_hidden_mask)
+        return h, blk.reward + gamma * jnp.where(blk.terminated, 0.0, v_next) - v
 
     def window_coefficients(offset, truncation, first, critic_points, actor_points):
         """z for every (critic point, actor point) pair, over the window.
 
         ``first = (include, seen, ds, log_ratios)`` is block 0 (rows 0..R−1),
-        which the caller evaluates itself; the loop evaluates further blocks
-        while one of their rows can be included (row ≤ K, no earlier row
-        ended): only the rows the sampled K needs. Points are point rows of
-        the critic's and the actor's tiles.
+        which the caller evaluates itself and keeps for the gradients; the
+        loop evaluates further blocks while one of their rows can be included
+        (row ≤ K, no earlier row ended): only the rows the sampled K needs.
         """
         pairs = [
             (c, a) for c in range(len(critic_points)) for a in range(len(actor_points))
@@ -468,7 +366,7 @@ def _kernel(spec: FusedReplaySpec, interpret: bool, *refs):
             blk = load_block(offset, b)
             k = b * R + rows
             include, seen = rm.window_mask(blk.ended, k, truncation, seen, strict_lower)
-            ds = [critic_outputs(q, blk) for q in critic_points]
+            ds = [critic_outputs(q, blk)[1] for q in critic_points]
             ratios = [actor_outputs(p, blk)[2] - blk.log_prob for p in actor_points]
             return b + 1, seen, add(accs, include, ds, ratios, k)
 
@@ -477,175 +375,92 @@ def _kernel(spec: FusedReplaySpec, interpret: bool, *refs):
         _, _, accs = jax.lax.while_loop(cond, body, (jnp.int32(1), seen, accs))
         return [z for z, _ in accs]
 
-    def row_zero(x):
-        """Row 0 of ``x [R, n]`` as ``[n]`` (a masked sum: no slicing)."""
-        return jnp.sum(jnp.where(row0, x, 0.0), axis=0)
-
-    def actor_grads(i, blk, z) -> _Grads:
-        """∇[−z ln π(aᵢ; sᵢ, θ_i) + l(sᵢ, θ_i)] from block 0's forward."""
-        h, mu, _, probs = actor_outputs(i, blk)
+    def actor_gradient(p, blk, outputs, z):
+        """∇[−z ln π(aᵢ; sᵢ, p) + l(sᵢ, p)] from block 0's forward at p."""
+        h, mu, _, probs = outputs
         if spec.discrete:
             chosen = out_cols.astype(jnp.float32) == blk.action[:, None]
             d_log = (rm.indicator(chosen) - probs) / temperature
         else:
             d_log = (blk.action - mu) / sigma / sigma
         d_mu = -z * d_log + rm.penalty_slope(mu, pen_coef, pen_bound)
-        d_mu = row_zero(jnp.where(out_mask, d_mu, 0.0))  # [A]
-        d_h = jnp.zeros((1, h.shape[1]), jnp.float32)
-        for a in range(out_size):
-            d_mu_a = jnp.sum(jnp.where(out_index == a, d_mu, 0.0))
-            d_h = d_h + d_mu_a * actor_ref.w2[i, :, a][None, :]
-        d_h = d_h * rm.slope(row_zero(h)[None, :], act)  # [1, H]
-        return _Grads(d_h, row_zero(h)[:, None] * d_mu[None, :], d_mu[None, :])
+        d_mu = jnp.where(row0 & out_mask, d_mu, 0.0)
+        return rm.actor_backward(p, blk.obs, h, d_mu, act)
 
-    def critic_grads(i, blk, z) -> _Grads:
-        """∇[−z V̄(sᵢ; ν_i)] from block 0's hidden units."""
-        h, _ = critic_value(i, blk.physical, cols["obs"])
-        h = row_zero(h)[None, :]  # [1, H]
-        d_h = -z * critic_ref.w2[i] * rm.slope(h, act)
-        return _Grads(d_h, -z * h, jnp.full((1, 1), -z, jnp.float32))
-
-    def step_rule(
-        net_ref, tile, scalars, grads, grads_at_anchor, n, step_size, sample_row
-    ):
-        """Fixed point (Alg. 4) or θ − βg (Alg. 2) on the tiles in memory.
-
-        As ``acerjax.acer.step_rules.FixedPointRule.update``: the fixed-point
-        parameters are θ + (θ_next − θ); a constant learner keeps its
-        fixed-point state. Two passes over the pieces: G′ = G + g and the
-        sums, then (after the scalars are decided) θ*, G, G*, θ.
-        """
-
-        def accumulate(piece, sums):
-            g_anchor = piece_grad(grads_at_anchor, piece, sample_row)
-            grad_sum = load(net_ref, piece, GRAD_SUM)
-            anchor_grad_sum = load(net_ref, piece, ANCHOR_GRAD_SUM)
-            new = grad_sum + piece_grad(grads, piece, sample_row)
-            new_anchor = anchor_grad_sum + g_anchor
-            # A constant learner's sums stay as they are.
-            store(net_ref, piece, GRAD_SUM, jnp.where(use_fp, new, grad_sum))
-            store(
-                net_ref,
-                piece,
-                ANCHOR_GRAD_SUM,
-                jnp.where(use_fp, new_anchor, anchor_grad_sum),
-            )
-            return rm.add_sums(sums, g_anchor, anchor_grad_sum, new, new_anchor)
-
-        sums = _for_each_piece(tile, accumulate, rm.FixedPointSums.zeros())
-        new_scalars, m = rm.fixed_point_scalars(scalars, sums, fp_hp[n], **options)
-        sync()
-
-        def apply(piece, carry):
-            params = load(net_ref, piece, PARAMS)
-            anchor = load(net_ref, piece, ANCHOR)
-            grad_sum = load(net_ref, piece, GRAD_SUM)
-            anchor_grad_sum = load(net_ref, piece, ANCHOR_GRAD_SUM)
-            fp_anchor, fp_sum, fp_anchor_sum, nxt = rm.fixed_point_leaf(
-                m, anchor, grad_sum, anchor_grad_sum
-            )
-            sgd = params - step_size * piece_grad(grads, piece, sample_row)
-            fp_params = params + (nxt - params)
-            store(net_ref, piece, PARAMS, jnp.where(use_fp, fp_params, sgd))
-            store(net_ref, piece, ANCHOR, jnp.where(use_fp, fp_anchor, anchor))
-            store(net_ref, piece, GRAD_SUM, jnp.where(use_fp, fp_sum, grad_sum))
-            store(
-                net_ref,
-                piece,
-                ANCHOR_GRAD_SUM,
-                jnp.where(use_fp, fp_anchor_sum, anchor_grad_sum),
-            )
-            return carry
-
-        _for_each_piece(tile, apply, jnp.int32(0))
-        sync()
-        return rm.FixedPointScalars(
-            *(
-                jnp.where(use_fp, a, b)
-                for a, b in zip(new_scalars, scalars, strict=True)
-            )
-        )
+    def critic_gradient(q, blk, hidden, z):
+        """∇[−z V̄(sᵢ; q)] from block 0's hidden units at q."""
+        d_v = jnp.where(row0, -z, 0.0)
+        return rm.critic_backward(q, blk.obs, hidden, d_v, act)
 
     def replay_step(j, carry):
-        actor_scalars, critic_scalars = carry
+        actor, critic = carry
         offset, truncation = offset_ref[j], trunc_ref[j]
-        # Block 0 holds the sampled tuple; its forwards are evaluated again
-        # where the gradients need them (nothing tile-sized is carried).
+        # Block 0 holds the sampled tuple: its forwards serve the
+        # coefficients and the gradients.
         sample = load_block(offset, 0)
-        sample_row = (oldest + offset) % spec.capacity
         include, seen = rm.window_mask(
             sample.ended, rows, truncation, jnp.float32(0.0), strict_lower
         )
-
-        def log_ratio(i):
-            return actor_outputs(i, sample)[2] - sample.log_prob
-
         # --- actor: z at θ and θ* with the current critic ν.
+        hidden_nu, d_nu = critic_outputs(critic.params, sample)
+        at_theta = actor_outputs(actor.params, sample)
+        at_anchor = actor_outputs(actor.anchor, sample)
         first = (
             include,
             seen,
-            [critic_outputs(PARAMS, sample)],
-            [log_ratio(PARAMS), log_ratio(ANCHOR)],
+            [d_nu],
+            [at_theta[2] - sample.log_prob, at_anchor[2] - sample.log_prob],
         )
         z_theta, z_anchor = window_coefficients(
-            offset, truncation, first, [PARAMS], [PARAMS, ANCHOR]
+            offset, truncation, first, [critic.params], [actor.params, actor.anchor]
         )
-        actor_scalars = step_rule(
-            actor_ref,
-            actor_tiles,
-            actor_scalars,
-            actor_grads(PARAMS, sample, z_theta),
-            actor_grads(ANCHOR, sample, z_anchor),
-            0,
+        actor = rm.step_rule(
+            actor,
+            actor_gradient(actor.params, sample, at_theta, z_theta),
+            actor_gradient(actor.anchor, sample, at_anchor, z_anchor),
+            fp_hp[0],
             hyper("actor_step_size"),
-            sample_row,
+            use_fp,
+            **options,
         )
         # --- critic: z at ν and ν* with the updated actor θ′.
-        first = (
-            include,
-            seen,
-            [critic_outputs(PARAMS, sample), critic_outputs(ANCHOR, sample)],
-            [log_ratio(PARAMS)],
-        )
+        hidden_anchor, d_anchor = critic_outputs(critic.anchor, sample)
+        log_prob_new = actor_outputs(actor.params, sample)[2]
+        first = (include, seen, [d_nu, d_anchor], [log_prob_new - sample.log_prob])
         z_nu, z_nu_anchor = window_coefficients(
-            offset, truncation, first, [PARAMS, ANCHOR], [PARAMS]
+            offset, truncation, first, [critic.params, critic.anchor], [actor.params]
         )
-        critic_scalars = step_rule(
-            critic_ref,
-            critic_tiles,
-            critic_scalars,
-            critic_grads(PARAMS, sample, z_nu),
-            critic_grads(ANCHOR, sample, z_nu_anchor),
-            1,
+        critic = rm.step_rule(
+            critic,
+            critic_gradient(critic.params, sample, hidden_nu, z_nu),
+            critic_gradient(critic.anchor, sample, hidden_anchor, z_nu_anchor),
+            fp_hp[1],
             hyper("critic_step_size"),
-            sample_row,
+            use_fp,
+            **options,
         )
-        return actor_scalars, critic_scalars
+        return actor, critic
 
-    def read_scalars(n) -> rm.FixedPointScalars:
-        return rm.FixedPointScalars(
+    def read_net(tile_refs, n) -> rm.NetState:
+        points = [rm.Perceptron(*(r[i] for r in tile_refs)) for i in range(4)]
+        scalars = rm.FixedPointScalars(
             *(scalars_in[n, f] for f in range(len(rm.FixedPointScalars._fields)))
         )
+        return rm.NetState(*points, scalars)
 
-    final = jax.lax.fori_loop(
-        0, num_replays, replay_step, (read_scalars(0), read_scalars(1))
+    actor, critic = jax.lax.fori_loop(
+        0, num_replays, replay_step, (read_net(actor_in, 0), read_net(critic_in, 1))
     )
 
-    ok = jnp.bool_(True)
-    for n, (net_ref, tile, scalars) in enumerate(
-        ((actor_ref, actor_tiles, final[0]), (critic_ref, critic_tiles, final[1]))
-    ):
-
-        def faults(piece, acc, net_ref=net_ref):
-            f, c = rm.fault_terms(*(load(net_ref, piece, i) for i in range(4)))
-            return acc[0] + f, acc[1] + c
-
-        zero = jnp.float32(0.0)
-        ok = ok & rm.net_ok(*_for_each_piece(tile, faults, (zero, zero)), scalars)
+    for n, (tile_refs, net) in enumerate(((actor_out, actor), (critic_out, critic))):
+        points = (net.params, net.anchor, net.grad_sum, net.anchor_grad_sum)
+        for i, point in enumerate(points):
+            for ref, leaf in zip(tile_refs, point, strict=True):
+                ref[i] = leaf
         for f in range(NUM_SCALAR_SLOTS):
-            value = scalars[f] if f < len(scalars) else scalars_in[n, f]
+            value = net.scalars[f] if f < len(net.scalars) else scalars_in[n, f]
             scalars_out[n, f] = value
-    ok_out[0] = rm.indicator(ok)
+    ok_out[0] = rm.indicator(rm.net_ok(actor) & rm.net_ok(critic))
 
 
 def _learner_spec(shape) -> pl.BlockSpec:
@@ -697,9 +512,11 @@ def fused_replay(
     out_shape.append(jax.ShapeDtypeStruct((num_learners, 1), jnp.float32))
     compiler_params = None
     if not interpret:
+        from jax.experimental.pallas import triton as plgpu
+
         compiler_params = plgpu.CompilerParams(num_warps=spec.num_warps, num_stages=1)
     outputs = pl.pallas_call(
-        functools.partial(_kernel, spec, interpret),
+        functools.partial(_kernel, spec),
         grid=(num_learners,),
         in_specs=[_learner_spec(x.shape) for x in inputs],
         out_specs=[_learner_spec(s.shape) for s in out_shape],

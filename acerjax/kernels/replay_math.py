@@ -76,6 +76,16 @@ class FixedPointLeaves(NamedTuple):
     min_step_size: jax.Array
 
 
+class NetState(NamedTuple):
+    """A network and its fixed-point state: θ, θ*, G, G* and the scalars."""
+
+    params: Perceptron
+    anchor: Perceptron
+    grad_sum: Perceptron
+    anchor_grad_sum: Perceptron
+    scalars: FixedPointScalars
+
+
 def dot(a: jax.Array, b: jax.Array) -> jax.Array:
     """``[m, k] × [k, n] -> [m, n]`` in full f32."""
     return jnp.dot(a, b, precision=_HIGHEST, preferred_element_type=jnp.float32)
@@ -223,82 +233,51 @@ def _tree_sum(fn, *trees) -> jax.Array:
     return total
 
 
-class FixedPointSums(NamedTuple):
-    """The five sums of one fixed-point update, over all leaves (float32 ``[]``).
-
-    With g* the new gradient at the anchor, G and G* the sums before it and
-    G′ = G + g, G*′ = G* + g* after it: ‖g*‖², ⟨g*, G*⟩, ‖G*′‖²,
-    ‖G′ − G*′‖², ⟨G*′, G′⟩. A kernel adds them up piece by piece of the
-    parameter tiles (:func:`add_sums`), so no whole tile need be held.
-    """
-
-    gs_sq: jax.Array
-    gs_cross: jax.Array
-    s_sq: jax.Array
-    d_sq: jax.Array
-    cross: jax.Array
-
-    @classmethod
-    def zeros(cls) -> FixedPointSums:
-        return cls(*(jnp.float32(0.0) for _ in cls._fields))
+def _map(fn, *trees) -> Perceptron:
+    return Perceptron(*(fn(*leaves) for leaves in zip(*trees, strict=True)))
 
 
-def add_sums(sums, g_anchor, anchor_grad_sum, grad_sum_new, anchor_grad_sum_new):
-    """``sums`` plus one piece's terms (the pieces partition the parameters)."""
-    d = grad_sum_new - anchor_grad_sum_new
-    return FixedPointSums(
-        gs_sq=sums.gs_sq + jnp.sum(g_anchor * g_anchor),
-        gs_cross=sums.gs_cross + jnp.sum(g_anchor * anchor_grad_sum),
-        s_sq=sums.s_sq + jnp.sum(anchor_grad_sum_new * anchor_grad_sum_new),
-        d_sq=sums.d_sq + jnp.sum(d * d),
-        cross=sums.cross + jnp.sum(anchor_grad_sum_new * grad_sum_new),
-    )
-
-
-class FixedPointMove(NamedTuple):
-    """What one fixed-point update does to the tiles (``[]`` each).
-
-    ``move``: θ* ← θ* − β_old G′; ``reset``: G, G* ← 0; then θ = θ* − βG.
-    """
-
-    move: jax.Array
-    reset: jax.Array
-    beta_old: jax.Array
-    beta: jax.Array
-
-
-def fixed_point_scalars(
-    s: FixedPointScalars,
-    sums: FixedPointSums,
+def fixed_point_update(
+    net: NetState,
+    grads: Perceptron,
+    grads_at_anchor: Perceptron,
     hp: FixedPointLeaves,
     *,
     scaling: str,
     hbar_floor: str,
     increment: str,
-) -> tuple[FixedPointScalars, FixedPointMove]:
-    """FP_LOOP(g*, g)'s decisions from the sums: ``acerjax.optim.fixed_point_step``.
+) -> tuple[Perceptron, NetState]:
+    """FP_LOOP(g*, g): ``acerjax.optim.fixed_point_step`` on padded tiles.
 
-    Returns the new scalars and the :class:`FixedPointMove` that
-    :func:`fixed_point_leaf` applies to every piece of the tiles.
+    Returns ``(θ_next, state)`` with θ_next = θ* − βG of the new state; the
+    state's ``params`` are left for :func:`step_rule` to set.
     """
+    s = net.scalars
     count = s.count + 1.0
-    finite = is_finite(sums.gs_sq) & is_finite(sums.gs_cross)
-    sq_sum = s.sq_norm_sum + jnp.where(finite, sums.gs_sq, 0.0)
+    grad_sum = _map(jnp.add, net.grad_sum, grads)
+    anchor_grad_sum = _map(jnp.add, net.anchor_grad_sum, grads_at_anchor)
+    gs_sq = _tree_sum(lambda a: a * a, grads_at_anchor)
+    gs_cross = _tree_sum(jnp.multiply, grads_at_anchor, net.anchor_grad_sum)
+    s_sq = _tree_sum(lambda a: a * a, anchor_grad_sum)
+    d_sq = _tree_sum(lambda a, b: (a - b) * (a - b), grad_sum, anchor_grad_sum)
+    cross = _tree_sum(jnp.multiply, anchor_grad_sum, grad_sum)
+
+    finite = is_finite(gs_sq) & is_finite(gs_cross)
+    sq_sum = s.sq_norm_sum + jnp.where(finite, gs_sq, 0.0)
     sq_weight = s.sq_norm_weight + indicator(finite)
-    cross_sum = s.cross_sum + jnp.where(finite, sums.gs_cross, 0.0)
+    cross_sum = s.cross_sum + jnp.where(finite, gs_cross, 0.0)
     cross_weight = s.cross_weight + jnp.where(finite, s.count, 0.0)
-    s_sq = sums.s_sq
     peak = jnp.maximum(s.peak_anchor_sq_norm, s_sq)
 
     kappa = jnp.where(s.num_periods < hp.k0, hp.kappa0, 1.0)
-    unstable = ~(sums.d_sq <= kappa * peak) | ~is_finite(peak)
+    unstable = ~(d_sq <= kappa * peak) | ~is_finite(peak)
     informed = (cross_sum > 0) & (
         count * (cross_sum / cross_weight) >= sq_sum / sq_weight
     )
     too_long = count >= hp.period_growth * s.prev_period_length
     end = ~unstable & (count >= hp.n_min) & (informed | too_long)
 
-    c = sums.cross / (s_sq * (1.0 + hp.eps) + _TINY)
+    c = cross / (s_sq * (1.0 + hp.eps) + _TINY)
     delta = s_sq * (hp.alpha0 - (1.0 - c) * (1.0 - c))
     floor = s_sq if hbar_floor == "sq_norm" else s_sq / (1.0 - hp.alpha1)
     hbar = jnp.maximum(s.scale, floor)
@@ -326,6 +305,12 @@ def fixed_point_scalars(
         return jnp.where(advance, hp.alpha2 * x, x)
 
     num_periods = s.num_periods + indicator(advance)
+    move = advance & (num_periods > hp.k0)
+    anchor = _map(
+        lambda a, g: jnp.where(move, a - beta_old * g, a), net.anchor, grad_sum
+    )
+    grad_sum = _map(lambda g: jnp.where(reset, 0.0, g), grad_sum)
+    anchor_grad_sum = _map(lambda g: jnp.where(reset, 0.0, g), anchor_grad_sum)
     scalars = FixedPointScalars(
         step_size=beta,
         count=jnp.where(reset, 0.0, count),
@@ -342,39 +327,55 @@ def fixed_point_scalars(
             advance, s_scaled / jnp.maximum(new_hbar, _TINY), s.scale_ratio
         ),
     )
-    move = advance & (num_periods > hp.k0)
-    return scalars, FixedPointMove(move, reset, beta_old, beta)
+    next_point = _map(lambda a, g: a - beta * g, anchor, grad_sum)
+    return next_point, NetState(net.params, anchor, grad_sum, anchor_grad_sum, scalars)
 
 
-def fixed_point_leaf(m: FixedPointMove, anchor, grad_sum_new, anchor_grad_sum_new):
-    """One piece of the tiles after the update: ``(θ*, G, G*, θ*−βG)``.
+def step_rule(
+    net: NetState,
+    grads: Perceptron,
+    grads_at_anchor: Perceptron,
+    hp: FixedPointLeaves,
+    step_size: jax.Array,
+    use_fixed_point: jax.Array,
+    **options: str,
+) -> NetState:
+    """Fixed point (Alg. 4) or θ − βg (Alg. 2), chosen by ``use_fixed_point``.
 
-    ``grad_sum_new`` and ``anchor_grad_sum_new`` are G′ = G + g and
-    G*′ = G* + g* (before any reset).
+    As ``acerjax.acer.step_rules.FixedPointRule.update``: the fixed-point
+    parameters are θ + (θ_next − θ) (optax's ``apply_updates`` of the
+    transform's update); a constant learner keeps its fixed-point state.
     """
-    anchor = jnp.where(m.move, anchor - m.beta_old * grad_sum_new, anchor)
-    grad_sum = jnp.where(m.reset, 0.0, grad_sum_new)
-    anchor_grad_sum = jnp.where(m.reset, 0.0, anchor_grad_sum_new)
-    return anchor, grad_sum, anchor_grad_sum, anchor - m.beta * grad_sum
+    next_point, fp = fixed_point_update(net, grads, grads_at_anchor, hp, **options)
+    fp_params = _map(lambda p, n: p + (n - p), net.params, next_point)
+    sgd_params = _map(lambda p, g: p - step_size * g, net.params, grads)
 
+    def pick(a, b):
+        return jnp.where(use_fixed_point, a, b)
 
-def fault_terms(params, anchor, grad_sum, anchor_grad_sum) -> jax.Array:
-    """``[2]``-like pair for one piece: (non-finite in θ or θ* poisons the first,
-    the count of NaNs in G, G* is the second); summed over pieces by the caller.
-    """
-    finite = jnp.sum(params * 0.0 + anchor * 0.0)
-    nan = indicator(grad_sum != grad_sum) + indicator(
-        anchor_grad_sum != anchor_grad_sum
+    return NetState(
+        params=_map(pick, fp_params, sgd_params),
+        anchor=_map(pick, fp.anchor, net.anchor),
+        grad_sum=_map(pick, fp.grad_sum, net.grad_sum),
+        anchor_grad_sum=_map(pick, fp.anchor_grad_sum, net.anchor_grad_sum),
+        scalars=FixedPointScalars(
+            *(pick(a, b) for a, b in zip(fp.scalars, net.scalars, strict=True))
+        ),
     )
-    return finite, jnp.sum(nan)
 
 
-def net_ok(finite: jax.Array, nan: jax.Array, s: FixedPointScalars) -> jax.Array:
+def net_ok(net: NetState) -> jax.Array:
     """The learner's fault test for one network: θ, θ*, β finite; no NaN at all.
 
-    As ``all_finite(θ)`` and ``FixedPointRule.state_ok`` (n′ = +inf is legal);
-    ``finite`` and ``nan`` are :func:`fault_terms` summed over the pieces.
+    As ``all_finite(θ)`` and ``FixedPointRule.state_ok`` (n′ = +inf is legal).
     """
+    finite = _tree_sum(lambda a, b: a * 0.0 + b * 0.0, net.params, net.anchor)
+    nan = _tree_sum(
+        lambda a, b: indicator(a != a) + indicator(b != b),
+        net.grad_sum,
+        net.anchor_grad_sum,
+    )
+    s = net.scalars
     scalars_nan = jnp.float32(0.0)
     for x in s:
         scalars_nan = scalars_nan + indicator(x != x)
