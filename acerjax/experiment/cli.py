@@ -126,6 +126,13 @@ class SweepScript:
             help="the replay step: the XLA reference or the fused Pallas kernel "
             "(docs/kernels.md; interpret mode, slow, off a GPU)",
         )
+        p.add_argument(
+            "--grid",
+            default=None,
+            help="a TOML or JSON file of further settings on the learner axis "
+            "(acerjax.experiment.ablation; numeric overrides only, seeds from "
+            "--seeds unless the file names them)",
+        )
         p.add_argument("--out", default=None, help="results folder")
         p.add_argument("--ckpt-dir", default=None, help="checkpoint folder")
         p.add_argument(
@@ -166,9 +173,15 @@ class SweepScript:
                 p.error(f"argument {flag}: {path} is a file, not a folder")
         maybe_initialize_distributed()
         try:
-            return args, self.build_spec(args, self.sizes[args.size]), out
+            spec = self.build_spec(args, self.sizes[args.size])
         except ValueError as e:  # a combination of flags the spec refuses
             p.error(str(e))
+        if args.grid is None:
+            return args, spec, out
+        try:
+            return args, with_grid(spec, args.grid), out
+        except (ValueError, OSError) as e:  # a bad or missing grid file
+            p.error(f"argument --grid: {e}")
 
     def main(self, argv: list[str] | None = None, *, file: IO[str] | None = None):
         """Runs (or resumes) the sweep of ``argv`` and reports to ``file``.
@@ -200,6 +213,21 @@ class SweepScript:
             report = sweep_report(result, wall_seconds=time.perf_counter() - start)
             print(report, file=file or sys.stdout, flush=True)
         return result
+
+
+def with_grid(spec, path: str):
+    """``spec`` with the arms of the grid file ``path`` (one program only)."""
+    from acerjax.experiment.ablation import load_grid
+
+    arms = load_grid(path, seeds=spec.seeds)
+    static = [a.name for a in arms if a.static]
+    if static:
+        raise ValueError(
+            f"arms {static} change static options (scaling, hbar_floor, increment,"
+            " replay_impl): one sweep is one program; experiments/octopus_study.py"
+            " runs such a grid as several"
+        )
+    return dataclasses.replace(spec, arms=tuple(arms))
 
 
 def sweep_report(result, *, wall_seconds: float, stages: int = 4) -> str:

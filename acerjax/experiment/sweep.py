@@ -36,6 +36,7 @@ from acerjax.acer import AcerConfig, hparam_grid, make_learner, validate_hparams
 from acerjax.acer.config import check_int
 from acerjax.analysis import CURVE_COLUMNS, learning_curves, plot_sweep
 from acerjax.analysis.curves import read_curves_csv, reward_per_step
+from acerjax.experiment.ablation import describe_arms, learner_batch
 from acerjax.experiment.csvlog import CsvLogger, merge_logs
 from acerjax.experiment.progress import ChunkProgress
 from acerjax.experiment.runner import RunResult, run_chunks
@@ -71,6 +72,10 @@ class SweepSpec:
         only those); ``None`` runs ``env_steps`` steps.
       env_steps: the most environment steps per learner.
       chunk_steps: environment steps per jitted chunk (one checkpoint each).
+      arms: further settings on the learner axis, after the paper grid
+        (:class:`~acerjax.experiment.ablation.Arm`, numeric overrides only:
+        one program; :func:`~acerjax.experiment.ablation.programs` splits a
+        grid with static ones into sweeps).
     """
 
     name: str
@@ -82,6 +87,7 @@ class SweepSpec:
     env_steps: int = 120_000
     chunk_steps: int = 2_000
     seed: int = 0
+    arms: tuple = ()
 
     def __post_init__(self):
         for field in ("seeds", "env_steps", "chunk_steps"):
@@ -95,11 +101,14 @@ class SweepSpec:
             )
         if any(not (c > 0) for c in self.constants):
             raise ValueError(f"constants must be positive: {self.constants}")
-        if not self.constants and not self.include_fixed_point:
+        if not self.constants and not self.include_fixed_point and not self.arms:
             raise ValueError(
                 "constants is empty and include_fixed_point is False: that leaves"
                 " nothing to run"
             )
+        if self.arms:
+            # A static override or a name of the paper grid is refused here.
+            _learners(self)
 
     @property
     def total_chunks(self) -> int:
@@ -217,20 +226,37 @@ def build_batch(spec: SweepSpec, devices: Sequence[jax.Device] | None) -> SweepB
     the rows of its own devices: global arrays.
     """
     learner = make_learner(spec.config)
-    hparams, names = hparam_grid(
-        spec.config.hparams,
-        list(spec.constants),
-        include_fixed_point=spec.include_fixed_point,
-        num_seeds=spec.seeds,
-    )
+    hparams, names, seed_of = _learners(spec)
     validate_hparams(spec.config, hparams)
-    seed_of = [i % spec.seeds for i in range(len(names))]
-    seed_keys = jax.random.split(jax.random.key(spec.seed), spec.seeds)
+    # split(key, n)[:m] == split(key, m) (threefry, partitionable): seed k
+    # has one key whatever the largest seed count of the batch.
+    num_keys = max([spec.seeds, *(a.seeds for a in spec.arms)])
+    seed_keys = jax.random.split(jax.random.key(spec.seed), num_keys)
     keys = seed_keys[jnp.asarray(seed_of)]
     mesh = learner_mesh(devices)
     (keys, hparams), _ = pad_learners((keys, hparams), mesh.size)
     keys, hparams = shard_learners((keys, hparams), mesh)
     return SweepBatch(learner, hparams, keys, names, seed_of, mesh)
+
+
+def _learners(spec: SweepSpec):
+    """``(hparams [B], names, seed_of)``: the paper grid, then the arms."""
+    parts = []
+    if spec.constants or spec.include_fixed_point:
+        hparams, names = hparam_grid(
+            spec.config.hparams,
+            list(spec.constants),
+            include_fixed_point=spec.include_fixed_point,
+            num_seeds=spec.seeds,
+        )
+        parts.append((hparams, names, [i % spec.seeds for i in range(len(names))]))
+    if spec.arms:
+        parts.append(learner_batch(spec.config, spec.arms))
+        clash = sorted(set(parts[0][1]) & {a.name for a in spec.arms})
+        if len(parts) == 2 and clash:
+            raise ValueError(f"arms repeat settings of the paper grid: {clash}")
+    hparams = jax.tree.map(lambda *xs: jnp.concatenate(xs), *[p[0] for p in parts])
+    return hparams, sum((p[1] for p in parts), []), sum((p[2] for p in parts), [])
 
 
 def compile_programs(spec: SweepSpec, batch: SweepBatch):
@@ -310,6 +336,8 @@ def checkpoint_config(spec: SweepSpec, batch: SweepBatch) -> dict:
         "chunk_steps": spec.chunk_steps,
         "seed": spec.seed,
     }
+    if spec.arms:  # absent otherwise: older checkpoints still resume
+        config["arms"] = describe_arms(spec.arms)
     if batch.num_padded != batch.num:
         # The carry's shape holds the padding: a checkpoint resumes only on a
         # device count that pads to the same size (no padding is always alike).
@@ -485,6 +513,7 @@ def run_sweep(
     progress: bool | None = None,
     smooth: int = 10,
     devices: Sequence[jax.Device] | None = None,
+    deadline: float | None = None,
 ) -> SweepResult:
     """Runs (or resumes) a sweep and writes its CSV, figures and a summary.
 
@@ -503,6 +532,9 @@ def run_sweep(
       smooth: moving-average window (episodes) of the figures.
       devices: the devices the learners are sharded over (default
         ``jax.devices()``, of every process).
+      deadline: a ``time.time()`` after which no new chunk starts: the call
+        ends after the chunk that passes it (checkpointed, logged), and
+        rerunning resumes; ``None``: run to the end.
 
     Returns:
       A :class:`SweepResult`.
@@ -532,7 +564,9 @@ def run_sweep(
         on_chunk=on_chunk,
         on_rewind=log.rewind,
         progress=make_progress(spec, batch, progress),
-        stop_when=lambda view: should_stop(spec, view),
+        stop_when=lambda view: (
+            should_stop(spec, view) or (deadline is not None and time.time() > deadline)
+        ),
         place=lambda carry: shard_learners(carry, batch.mesh),
         sharding=batch.sharding,
     )

@@ -1,0 +1,227 @@
+"""Ablation grids: parsing, grouping into programs, and the learner axis.
+
+The learner-axis test runs one vmapped batch of several arms (numeric
+fixed-point options, α₀, a constant step-size) and each arm alone: every
+learner of the batch must end where its own run ends.
+"""
+
+import json
+import pathlib
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "acer"))
+from acer_toy_setup import toy_config  # noqa: E402
+
+from acerjax.acer import LinearRamp, make_learner  # noqa: E402
+from acerjax.experiment.ablation import (  # noqa: E402
+    Arm,
+    apply_arm,
+    axis_arms,
+    learner_batch,
+    load_grid,
+    parse_grid,
+    programs,
+)
+from acerjax.experiment.sweep import SweepSpec, build_batch  # noqa: E402
+
+STEPS = 80
+GRID_TOML = """
+seeds = 3
+
+[[axis]]
+question = "settings"
+key = "constant"
+values = ["fixed_point", 0.01]
+seeds = 4
+
+[[axis]]
+key = "actor_fixed_point.alpha0"
+values = [0.05, 0.4]
+
+[[arm]]
+name = "decay"
+question = "scaling"
+set = { "fixed_point.scaling" = "decay", "fixed_point.k0" = 1 }
+seeds = 2
+"""
+
+
+@pytest.fixture(scope="module")
+def config():
+    return toy_config(True, comp_steps=2, buffer_size=64, max_episodes=20)
+
+
+def test_a_toml_and_a_json_grid_give_the_same_arms(tmp_path):
+    (tmp_path / "g.toml").write_text(GRID_TOML)
+    import tomllib
+
+    (tmp_path / "g.json").write_text(json.dumps(tomllib.loads(GRID_TOML)))
+    arms = load_grid(tmp_path / "g.toml")
+    assert arms == load_grid(tmp_path / "g.json")
+    assert [(a.name, a.seeds, a.question) for a in arms] == [
+        ("fixed_point", 4, "settings"),
+        ("const_1e-02", 4, "settings"),
+        ("actor.alpha0=0.05", 3, "actor_fixed_point.alpha0"),
+        ("actor.alpha0=0.4", 3, "actor_fixed_point.alpha0"),
+        ("decay", 2, "scaling"),
+    ]
+    assert arms[4].overrides == (
+        ("fixed_point.scaling", "decay"),
+        ("fixed_point.k0", 1),
+    )
+    # The default seeds of entries naming none: the file's, else the caller's.
+    no_seeds = {"axis": [{"key": "fixed_point.k0", "values": [0]}]}
+    assert parse_grid(no_seeds, seeds=30)[0].seeds == 30
+    assert parse_grid({**no_seeds, "seeds": 5}, seeds=30)[0].seeds == 5
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({}, "nothing to run"),
+        ({"arms": []}, "unknown entries ['arms']"),
+        ({"axis": [{"key": "gama", "values": [0.9]}]}, "'gama=0.9': gama: unknown key"),
+        (
+            {"axis": [{"key": "fixed_point.k00", "values": [1]}]},
+            "unknown fixed-point field 'k00'",
+        ),
+        ({"axis": [{"key": "gamma", "values": ["a"]}]}, "gamma must be a number"),
+        ({"axis": [{"key": "constant", "values": [-1.0]}]}, "constant must be"),
+        ({"axis": [{"key": "replay_impl", "values": ["cuda"]}]}, "one of ('xla'"),
+        ({"axis": [{"key": "gamma"}]}, "needs a key and a non-empty values"),
+        ({"arm": [{"set": {"gamma": 0.9}}]}, "arm 0 needs a name"),
+        ({"arm": [{"name": "x", "sets": {}}]}, "unknown fields ['sets']"),
+        ({"seeds": 0, "arm": [{"name": "x"}]}, "seeds must be an int >= 1"),
+    ],
+)
+def test_a_bad_grid_is_refused_naming_the_entry(data, message):
+    with pytest.raises(ValueError) as err:
+        parse_grid(data)
+    assert message in str(err.value)
+
+
+def test_static_options_split_the_grid_into_programs(config):
+    arms = parse_grid(json.loads(json.dumps(__import__("tomllib").loads(GRID_TOML))))
+    arms += axis_arms("replay_impl", ["pallas"], seeds=2)
+    got = programs(config, arms)
+    assert [(p.tag, [a.name for a in p.arms], p.learners) for p in got] == [
+        (
+            "",
+            ["fixed_point", "const_1e-02", "actor.alpha0=0.05", "actor.alpha0=0.4"],
+            14,
+        ),
+        ("scaling-decay", ["decay"], 2),
+        ("replay_impl-pallas", ["replay_impl=pallas"], 2),
+    ]
+    assert got[0].config is config
+    decay = got[1].config.hparams
+    assert (
+        decay.actor_fixed_point.scaling == decay.critic_fixed_point.scaling == "decay"
+    )
+    assert got[1].config.hparams.actor_fixed_point.k0 == 3  # numeric: per learner
+    assert got[2].config.replay_impl == "pallas"
+    assert got[1].sweep_name("study") == "study-scaling-decay"
+    with pytest.raises(ValueError, match="arm names repeat"):
+        programs(config, [Arm("a"), Arm("a")])
+    # The fused kernel needs one static option for both networks.
+    one_sided = Arm(
+        "x", (("actor_fixed_point.scaling", "decay"), ("replay_impl", "pallas"))
+    )
+    with pytest.raises(
+        ValueError, match="arm 'x': replay_impl='pallas' needs the same"
+    ):
+        programs(config, [one_sided])
+
+
+def test_learner_batch_holds_each_arms_leaves(config):
+    arms = [
+        Arm("k0=0", (("fixed_point.k0", 0),), seeds=2),
+        Arm("critic", (("critic_fixed_point.alpha0", 0.8),), seeds=1),
+        Arm("const", (("constant", 0.01),), seeds=1),
+    ]
+    hp, names, seed_of = learner_batch(config, arms)
+    assert names == ["k0=0", "k0=0", "critic", "const"]
+    assert seed_of == [0, 1, 0, 0]
+    np.testing.assert_array_equal(hp.actor_fixed_point.k0, [0, 0, 3, 3])
+    np.testing.assert_array_equal(hp.critic_fixed_point.k0, [0, 0, 3, 3])
+    np.testing.assert_allclose(hp.critic_fixed_point.alpha0, [0.3, 0.3, 0.8, 0.3])
+    np.testing.assert_array_equal(hp.use_fixed_point, [True, True, True, False])
+    np.testing.assert_allclose(hp.actor_step_size[3], 0.01)
+    with pytest.raises(ValueError, match="needs its own program"):
+        learner_batch(config, [Arm("d", (("fixed_point.scaling", "decay"),))])
+    _, one = apply_arm(config, arms[1])
+    assert float(one.critic_fixed_point.alpha0) == 0.8
+    assert float(one.actor_fixed_point.alpha0) == 0.2
+
+
+def test_a_sweep_refuses_static_arms_and_names_of_its_paper_grid(config):
+    static = (Arm("d", (("fixed_point.hbar_floor", "scaled"),)),)
+    with pytest.raises(ValueError, match="needs its own program"):
+        SweepSpec("t", config, (), episodes=None, arms=static)
+    with pytest.raises(
+        ValueError, match=r"repeat settings of the paper grid: \['fixed_point'\]"
+    ):
+        SweepSpec("t", config, (), episodes=None, arms=(Arm("fixed_point"),))
+    # Arms alone (no paper grid) are a sweep.
+    SweepSpec("t", config, (), False, episodes=None, arms=(Arm("x"),))
+
+
+def _host(state):
+    """The carry as NumPy arrays (typed keys as their key data)."""
+
+    def host(x):
+        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+            x = jax.random.key_data(x)
+        return np.asarray(x)
+
+    return jax.tree.map(host, state)
+
+
+def test_the_learner_axis_equals_separate_runs_of_each_arm(config):
+    """One batch of the paper grid and three arms against each setting alone.
+
+    Seed k of every setting starts from the same key in both (common random
+    numbers), so each learner of the batch must reproduce its own run: every
+    leaf of the carry (parameters, fixed-point states, database, episode
+    table, keys) after ``STEPS`` environment steps, bit for bit.
+    """
+    arms = (
+        Arm("k0=0", (("fixed_point.k0", 0), ("fixed_point.kappa0", 0.25)), seeds=2),
+        Arm("alpha0", (("actor_fixed_point.alpha0", 0.8),), seeds=2),
+        Arm("n_min=4", (("fixed_point.n_min", 4),), seeds=2),
+    )
+    # Replay from the 10th step on, so the options act within the run.
+    config = config.replace(intensity=LinearRamp(min_capacity=10))
+    learner = make_learner(config)
+    init = jax.jit(jax.vmap(learner.init))
+    run = learner.jit_batched_run(STEPS)
+
+    def final(constants, arms):
+        spec = SweepSpec("t", config, constants, bool(constants), 2, None, arms=arms)
+        batch = build_batch(spec, jax.devices()[:1])
+        state, _ = run(init(batch.keys, batch.hparams), batch.hparams)
+        return batch.names, _host(state)
+
+    names, together = final((1e-2,), arms)
+    assert names == [n for n in ("fixed_point", "const_1e-02") for _ in "ab"] + [
+        a.name for a in arms for _ in "ab"
+    ]
+    # Each setting alone, as a sweep of its own two seeds (one program).
+    alone_arms = (
+        Arm("fixed_point", seeds=2),
+        Arm("const", (("constant", 1e-2),), seeds=2),
+        *arms,
+    )
+    alone = [final((), (a,))[1] for a in alone_arms]
+    stacked = jax.tree.map(lambda *xs: np.concatenate(xs), *alone)
+    flat_together = jax.tree_util.tree_flatten_with_path(together)[0]
+    for (path, got), want in zip(flat_together, jax.tree.leaves(stacked), strict=True):
+        np.testing.assert_array_equal(got, want, err_msg=jax.tree_util.keystr(path))
+    # The settings did act: seed 0 of each fixed-point setting ends apart.
+    beta = together.agent.actor_opt.step_size
+    seed0 = [beta[i] for i in (0, 4, 6, 8)]  # fixed_point, k0=0, alpha0, n_min=4
+    assert len(set(seed0)) == 4, seed0
