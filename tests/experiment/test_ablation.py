@@ -5,6 +5,7 @@ fixed-point options, α₀, a constant step-size) and each arm alone: every
 learner of the batch must end where its own run ends.
 """
 
+import dataclasses
 import json
 import pathlib
 import sys
@@ -187,12 +188,14 @@ def test_the_learner_axis_equals_separate_runs_of_each_arm(config):
     Seed k of every setting starts from the same key in both (common random
     numbers), so each learner of the batch must reproduce its own run: every
     leaf of the carry (parameters, fixed-point states, database, episode
-    table, keys) after ``STEPS`` environment steps, bit for bit.
+    table, keys) after ``STEPS`` environment steps, bit for bit. A setting
+    alone is a sweep of that setting with 8 seeds: the batch's size, so one
+    program serves both.
     """
     arms = (
         Arm("k0=0", (("fixed_point.k0", 0), ("fixed_point.kappa0", 0.25)), seeds=2),
-        Arm("alpha0", (("actor_fixed_point.alpha0", 0.8),), seeds=2),
-        Arm("n_min=4", (("fixed_point.n_min", 4),), seeds=2),
+        Arm("alpha0", (("actor_fixed_point.alpha0", 0.8),), seeds=1),
+        Arm("n_min=4", (("fixed_point.n_min", 4),), seeds=1),
     )
     # Replay from the 10th step on, so the options act within the run.
     config = config.replace(intensity=LinearRamp(min_capacity=10))
@@ -200,28 +203,39 @@ def test_the_learner_axis_equals_separate_runs_of_each_arm(config):
     init = jax.jit(jax.vmap(learner.init))
     run = learner.jit_batched_run(STEPS)
 
-    def final(constants, arms):
-        spec = SweepSpec("t", config, constants, bool(constants), 2, None, arms=arms)
+    def final(spec):
         batch = build_batch(spec, jax.devices()[:1])
         state, _ = run(init(batch.keys, batch.hparams), batch.hparams)
-        return batch.names, _host(state)
+        return batch, _host(state)
 
-    names, together = final((1e-2,), arms)
-    assert names == [n for n in ("fixed_point", "const_1e-02") for _ in "ab"] + [
-        a.name for a in arms for _ in "ab"
+    spec = SweepSpec("t", config, (1e-2,), seeds=2, episodes=None, arms=arms)
+    batch, together = final(spec)
+    assert batch.names == ["fixed_point"] * 2 + ["const_1e-02"] * 2 + [
+        "k0=0",
+        "k0=0",
+        "alpha0",
+        "n_min=4",
     ]
-    # Each setting alone, as a sweep of its own two seeds (one program).
+    assert batch.seed_of == [0, 1, 0, 1, 0, 1, 0, 0]
     alone_arms = (
-        Arm("fixed_point", seeds=2),
-        Arm("const", (("constant", 1e-2),), seeds=2),
+        Arm("fixed_point"),
+        Arm("const_1e-02", (("constant", 1e-2),)),
         *arms,
     )
-    alone = [final((), (a,))[1] for a in alone_arms]
-    stacked = jax.tree.map(lambda *xs: np.concatenate(xs), *alone)
+    rows = []  # learner i of the batch: (its setting alone, its seed)
+    for arm in alone_arms:
+        arm = dataclasses.replace(arm, seeds=8)
+        _, alone = final(SweepSpec("t", config, (), False, 8, None, arms=(arm,)))
+        rows += [(alone, k) for k in range(sum(n == arm.name for n in batch.names))]
     flat_together = jax.tree_util.tree_flatten_with_path(together)[0]
-    for (path, got), want in zip(flat_together, jax.tree.leaves(stacked), strict=True):
-        np.testing.assert_array_equal(got, want, err_msg=jax.tree_util.keystr(path))
+    for i, (alone, k) in enumerate(rows):
+        for (path, got), want in zip(
+            flat_together, jax.tree.leaves(alone), strict=True
+        ):
+            np.testing.assert_array_equal(
+                got[i], want[k], err_msg=f"{batch.names[i]}{jax.tree_util.keystr(path)}"
+            )
     # The settings did act: seed 0 of each fixed-point setting ends apart.
     beta = together.agent.actor_opt.step_size
-    seed0 = [beta[i] for i in (0, 4, 6, 8)]  # fixed_point, k0=0, alpha0, n_min=4
+    seed0 = [beta[i] for i in (0, 4, 6, 7)]  # fixed_point, k0=0, alpha0, n_min=4
     assert len(set(seed0)) == 4, seed0
