@@ -1,0 +1,100 @@
+"""The octopus study script: its paper-size plan, and a tiny run on the CPU.
+
+The tiny run (one program: the reference and the k₀ arms, 2 seeds, 4
+episodes of at most 50 steps, 2 replay steps per step) goes through the
+whole script: the sweep, the completion test, a rerun that finds it
+complete, and the analysis (per-question CSV, effects, tables, figure).
+"""
+
+import csv
+import importlib.util
+import json
+import pathlib
+
+import pytest
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def study():
+    path = REPO / "experiments" / "octopus_study.py"
+    spec = importlib.util.spec_from_file_location("octopus_study_script", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_paper_plan_is_the_issues_design(study, capsys):
+    assert study.main(["--size", "paper", "--plan"]) == 0
+    plan = capsys.readouterr().out
+    lines = plan.splitlines()
+    assert lines[-1] == "6 programs, 490 learners"
+    # One program for every numeric arm (settings × 30, choices × 20, α₀ × 10),
+    # then one per static option and the other replay.
+    assert lines[0] == "octopus_study: 380 learners, replay pallas"
+    for line in (
+        "octopus_study-scaling-decay: 20 learners, replay pallas",
+        "octopus_study-scaling-current: 20 learners, replay pallas",
+        "octopus_study-hbar_floor-scaled: 20 learners, replay pallas",
+        "octopus_study-increment-exp: 20 learners, replay pallas",
+        "octopus_study-replay_impl-xla: 30 learners, replay xla",
+    ):
+        assert line in lines
+    assert "  const_1e-04                   30 seeds  (settings)" in lines
+    assert "  critic.alpha0=0.8             10 seeds  (alpha0_critic)" in lines
+
+
+def test_a_grid_without_the_reference_is_refused(study, tmp_path, capsys):
+    grid = tmp_path / "g.toml"
+    grid.write_text('[[axis]]\nkey = "fixed_point.k0"\nvalues = [0]\n')
+    with pytest.raises(SystemExit) as err:
+        study.main(["--size", "tiny", "--grid", str(grid), "--plan"])
+    assert err.value.code == 2
+    assert "no arm named 'fixed_point'" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def tiny_run(study, tmp_path_factory):
+    out = tmp_path_factory.mktemp("study")
+    argv = ["--size", "tiny", "--questions", "k0", "--out", str(out), "--no-progress"]
+    assert study.main(argv) == 0
+    return out, argv
+
+
+def test_a_tiny_run_logs_every_arm_and_writes_the_analysis(tiny_run):
+    out, _ = tiny_run
+    with (out / "octopus_study_curves.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    keys = {(r["setting"], r["seed"], r["episode"]) for r in rows}
+    settings = ("fixed_point", "k0=0", "k0=1", "k0=5")
+    assert keys == {
+        (s, str(k), str(e)) for s in settings for k in (0, 1) for e in range(4)
+    }
+    study = json.loads((out / "study.json").read_text())
+    assert study["final_stage"] == [2, 4]
+    assert study["programs"] == [
+        {"name": "octopus_study", "learners": 8, "arms": list(settings)}
+    ]
+    with (out / "effects.csv").open() as f:
+        effects = list(csv.DictReader(f))
+    assert [(e["question"], e["setting"], e["metric"]) for e in effects] == [
+        ("k0", s, m)
+        for s in settings[1:]
+        for m in ("success", "return", "success_length")
+    ]
+    assert all(e["n"] == "2" or e["metric"] == "success_length" for e in effects)
+    tables = (out / "tables.md").read_text()
+    assert "### k0: k₀, periods at the origin (reference: 3)" in tables
+    assert "Welch's t" in tables
+    with (out / "questions" / "k0_curves.csv").open() as f:
+        assert {r["setting"] for r in csv.DictReader(f)} == set(settings)
+    assert (out / "figures" / "k0.png").stat().st_size > 0
+
+
+def test_a_rerun_of_a_complete_study_runs_nothing(study, tiny_run, capsys):
+    out, argv = tiny_run
+    before = (out / "octopus_study_curves.csv").read_text()
+    assert study.main(argv) == 0
+    assert "octopus_study: complete" in capsys.readouterr().out
+    assert (out / "octopus_study_curves.csv").read_text() == before
