@@ -239,3 +239,38 @@ def test_the_learner_axis_equals_separate_runs_of_each_arm(config):
     beta = together.agent.actor_opt.step_size
     seed0 = [beta[i] for i in (0, 4, 6, 7)]  # fixed_point, k0=0, alpha0, n_min=4
     assert len(set(seed0)) == 4, seed0
+
+
+def _octopus_script():
+    import importlib.util
+
+    path = pathlib.Path(__file__).resolve().parents[2] / "experiments" / "octopus.py"
+    spec = importlib.util.spec_from_file_location("octopus_script_grid", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.SCRIPT
+
+
+def test_the_cli_takes_a_grid_file_with_seeds_from_the_flags(tmp_path, capsys):
+    script = _octopus_script()
+    grid = tmp_path / "alpha0.toml"
+    grid.write_text(
+        '[[axis]]\nkey = "actor_fixed_point.alpha0"\nvalues = [0.05, 0.8]\n'
+        '[[arm]]\nname = "k0=5"\nset = { "fixed_point.k0" = 5 }\nseeds = 2\n'
+    )
+    _, spec, _ = script.parse(["--seeds", "3", "--grid", str(grid)])
+    assert [(a.name, a.seeds) for a in spec.arms] == [
+        ("actor.alpha0=0.05", 3),
+        ("actor.alpha0=0.8", 3),
+        ("k0=5", 2),
+    ]
+    assert spec.seeds == 3 and spec.constants == (1e-2, 1e-3)  # the paper grid stays
+    # A static option is one program per value: the plain CLI refuses it.
+    grid.write_text('[[axis]]\nkey = "fixed_point.scaling"\nvalues = ["decay"]\n')
+    with pytest.raises(SystemExit):
+        script.parse(["--grid", str(grid)])
+    err = capsys.readouterr().err
+    assert "argument --grid: arms ['scaling=decay'] change static options" in err
+    with pytest.raises(SystemExit):
+        script.parse(["--grid", str(tmp_path / "missing.toml")])
+    assert "argument --grid:" in capsys.readouterr().err
