@@ -54,6 +54,7 @@ from acerjax.experiment.ablation import (
 )
 
 NAME = "octopus_study"
+PROGRAM_MARGIN = 120  # seconds (see main)
 REFERENCE = "fixed_point"
 
 # Seeds per kind of question, and the run's budget, per size.
@@ -397,7 +398,8 @@ def parser() -> argparse.ArgumentParser:
         "--deadline",
         type=float,
         default=None,
-        help="seconds after which no new chunk starts (rerun to resume)",
+        help="seconds after which no new chunk starts, and no new program in "
+        f"the last {PROGRAM_MARGIN} s before it (rerun to resume)",
     )
     p.add_argument(
         "--plan", action="store_true", help="print the programs, run nothing"
@@ -446,7 +448,9 @@ def main(argv=None) -> int:
         if complete(out, spec):
             print(f"{spec.name}: complete")
             continue
-        if deadline is not None and time.time() > deadline:
+        # A program's first chunk waits for its compile (a minute or two on
+        # a card): none starts in the last PROGRAM_MARGIN seconds.
+        if deadline is not None and time.time() > deadline - PROGRAM_MARGIN:
             break
         run_sweep(
             spec,

@@ -98,3 +98,12 @@ def test_a_rerun_of_a_complete_study_runs_nothing(study, tiny_run, capsys):
     assert study.main(argv) == 0
     assert "octopus_study: complete" in capsys.readouterr().out
     assert (out / "octopus_study_curves.csv").read_text() == before
+
+
+def test_a_call_past_its_deadline_starts_no_program(study, tmp_path, capsys):
+    argv = ["--size", "tiny", "--out", str(tmp_path), "--deadline", "0"]
+    assert study.main([*argv, "--export", str(tmp_path / "export")]) == 3
+    out = capsys.readouterr().out
+    assert "not finished: ['octopus_study', 'octopus_study-hbar_floor-scaled']" in out
+    assert not list(tmp_path.glob("*_curves.csv"))
+    assert (tmp_path / "export" / "study.json").exists()
