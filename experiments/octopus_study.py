@@ -86,7 +86,8 @@ SIZES = {
     ),
 }
 
-# question: (what it asks, key, values, kind of seeds).
+# question: (what it asks, key, values, kind of seeds); the programs run in
+# this order (the base program first, then the replay question's).
 QUESTIONS = {
     "settings": (
         "the paper's five settings",
@@ -94,6 +95,7 @@ QUESTIONS = {
         ["fixed_point", 1e-1, 1e-2, 1e-3, 1e-4],
         "settings",
     ),
+    "replay": ("the other replay implementation", "replay_impl", None, "replay"),
     "k0": ("k₀, periods at the origin", "fixed_point.k0", [0, 1, 5], "choice"),
     "kappa0": (
         "κ₀, the early instability test",
@@ -132,7 +134,6 @@ QUESTIONS = {
         [0.05, 0.1, 0.2, 0.4, 0.8],
         "alpha0",
     ),
-    "replay": ("the other replay implementation", "replay_impl", None, "replay"),
 }
 DEFAULTS = {  # the reference's value of each question's key, for the tables
     "k0": 3,
@@ -301,10 +302,11 @@ def analyse(out: pathlib.Path) -> pathlib.Path:
         f" {study['date']}, commit {study['commit']}.",
     ]
     all_effects = []
+    if reference not in ref_runs:
+        lines.append(f"\nNo run of `{reference}` has reached the final stage yet.")
+        questions = {}
     for question, names in questions.items():
         present = {n: runs[program_of[n]][n] for n in names if n in runs[program_of[n]]}
-        if reference not in ref_runs:
-            break
         found = fx.effects(
             present,
             reference,
