@@ -274,3 +274,30 @@ def test_the_cli_takes_a_grid_file_with_seeds_from_the_flags(tmp_path, capsys):
     with pytest.raises(SystemExit):
         script.parse(["--grid", str(tmp_path / "missing.toml")])
     assert "argument --grid:" in capsys.readouterr().err
+
+
+def test_a_sweep_of_arms_stopped_at_its_deadline_resumes_to_the_same_log(
+    config, tmp_path
+):
+    """``deadline`` ends a call after its first chunk; the rerun resumes from
+    the checkpoint (written under the arms' description) and logs what an
+    uninterrupted run logs, row for row."""
+    from acerjax.experiment import CheckpointError
+    from acerjax.experiment.sweep import run_sweep
+
+    arms = (
+        Arm("k0=0", (("fixed_point.k0", 0),), seeds=2),
+        Arm("const", (("constant", 1e-2),), seeds=1),
+    )
+    spec = SweepSpec(
+        "arms", config, (), False, 2, 3, env_steps=300, chunk_steps=100, arms=arms
+    )
+    whole = run_sweep(spec, tmp_path / "whole", progress=False, smooth=1)
+    cut = run_sweep(spec, tmp_path / "cut", progress=False, smooth=1, deadline=0.0)
+    assert cut.chunks_run == 1 and whole.chunks_run > 1
+    again = run_sweep(spec, tmp_path / "cut", progress=False, smooth=1)
+    assert again.resumed_from == 0
+    assert again.csv_path.read_text() == whole.csv_path.read_text()
+    with pytest.raises(CheckpointError, match="arms"):  # other arms: refused by name
+        other = dataclasses.replace(spec, arms=arms[:1])
+        run_sweep(other, tmp_path / "cut", progress=False, smooth=1)
