@@ -22,6 +22,8 @@ effect with its 95 % interval, test, seeds, conclusion) and
 ``figures/{question}.png``.
 
     python experiments/octopus_study.py --size paper --plan   # programs, learners
+    python experiments/octopus_study.py --size paper --plan \
+        --scaling learner_scaling.json    # and each one's longest run
     python experiments/octopus_study.py --size paper --out runs/octopus_study \\
         --deadline 480 --export $OUT      # one call on a card; rerun to go on
     python experiments/octopus_study.py --size tiny --out /tmp/study   # CPU smoke
@@ -262,15 +264,51 @@ def describe(specs, arms, size, reference: str) -> dict:
     }
 
 
-def print_plan(specs) -> None:
-    total = 0
+def print_plan(specs, scaling: dict | None = None) -> None:
+    """The programs and their arms; with ``scaling`` each one's longest run.
+
+    ``scaling``: a ``bench_learner_scaling.py --json`` result; a program's
+    bound is its ``env_steps`` at the measured ms per environment step,
+    interpolated in the learner count (the run is shorter when every learner
+    finishes its episodes sooner).
+    """
+    total, bound = 0, 0.0
     for s in specs:
         n = sum(a.seeds for a in s.arms)
         total += n
-        print(f"{s.name}: {n} learners, replay {s.config.replay_impl}")
+        line = f"{s.name}: {n} learners, replay {s.config.replay_impl}"
+        if scaling is not None:
+            ms = ms_per_step(scaling, s.config.replay_impl, n)
+            minutes = s.env_steps * ms / 6e4
+            bound += minutes
+            line += f", at most {minutes:.1f} min ({ms:.2f} ms × {s.env_steps} steps)"
+        print(line)
         for a in s.arms:
             print(f"  {a.name:28s} {a.seeds:3d} seeds  ({a.question})")
     print(f"{len(specs)} programs, {total} learners")
+    if scaling is not None:
+        print(
+            f"at most {bound:.1f} min of chunks on {scaling['device']}"
+            f" ({scaling['date']}), compiles apart"
+        )
+
+
+def ms_per_step(scaling: dict, replay_impl: str, learners: int) -> float:
+    """ms per environment step at ``learners``, interpolated from the rows."""
+    import numpy as np
+
+    rows = sorted(
+        (r["learners"], r["ms_per_env_step"])
+        for r in scaling["rows"]
+        if r["replay_impl"] == replay_impl
+    )
+    if not rows:
+        raise ValueError(f"the scaling file has no row of replay_impl={replay_impl!r}")
+    x, y = zip(*rows, strict=True)
+    if learners > x[-1] and len(x) > 1:  # beyond the rows: the last slope
+        slope = (y[-1] - y[-2]) / (x[-1] - x[-2])
+        return float(y[-1] + slope * (learners - x[-1]))
+    return float(np.interp(learners, x, y))
 
 
 def analyse(out: pathlib.Path) -> pathlib.Path:
@@ -406,6 +444,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--plan", action="store_true", help="print the programs, run nothing"
     )
+    p.add_argument(
+        "--scaling",
+        default=None,
+        help="with --plan: a bench_learner_scaling.py JSON (bounds each program)",
+    )
     p.add_argument("--analyse", action="store_true", help="only the analysis")
     p.add_argument("--export", default=None, help="copy the results here at the end")
     p.add_argument("--no-progress", action="store_true")
@@ -436,7 +479,13 @@ def main(argv=None) -> int:
     except (ValueError, OSError) as e:
         p.error(str(e))
     if args.plan:
-        print_plan(specs)
+        scaling = (
+            json.loads(pathlib.Path(args.scaling).read_text()) if args.scaling else None
+        )
+        try:
+            print_plan(specs, scaling)
+        except ValueError as e:
+            p.error(f"argument --scaling: {e}")
         return 0
 
     from acerjax.experiment.sweep import run_sweep

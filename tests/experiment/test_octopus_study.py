@@ -25,24 +25,48 @@ def study():
     return module
 
 
-def test_the_paper_plan_is_the_issues_design(study, capsys):
-    assert study.main(["--size", "paper", "--plan"]) == 0
-    plan = capsys.readouterr().out
-    lines = plan.splitlines()
-    assert lines[-1] == "6 programs, 490 learners"
+SCALING = {  # a made-up scaling file: the plan's arithmetic, not a measurement
+    "device": "made-up",
+    "date": "2026-12-21",
+    "rows": [
+        {"learners": 1, "replay_impl": "pallas", "ms_per_env_step": 2.0},
+        {"learners": 51, "replay_impl": "pallas", "ms_per_env_step": 3.0},
+        {"learners": 1, "replay_impl": "xla", "ms_per_env_step": 4.0},
+        {"learners": 51, "replay_impl": "xla", "ms_per_env_step": 9.0},
+    ],
+}
+
+
+def test_the_paper_plan_is_the_issues_design(study, tmp_path, capsys):
+    scaling = tmp_path / "scaling.json"
+    scaling.write_text(json.dumps(SCALING))
+    assert study.main(["--size", "paper", "--plan", "--scaling", str(scaling)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[-2] == "6 programs, 490 learners"
     # One program for every numeric arm (settings × 30, choices × 20, α₀ × 10),
-    # then one per static option and the other replay.
-    assert lines[0] == "octopus_study: 380 learners, replay pallas"
-    for line in (
-        "octopus_study-scaling-decay: 20 learners, replay pallas",
-        "octopus_study-scaling-current: 20 learners, replay pallas",
-        "octopus_study-hbar_floor-scaled: 20 learners, replay pallas",
-        "octopus_study-increment-exp: 20 learners, replay pallas",
-        "octopus_study-replay_impl-xla: 30 learners, replay xla",
-    ):
-        assert line in lines
+    # then the other replay and one per static option, each bounded by its
+    # 120 000 steps at the interpolated cost: 380 learners are past the rows,
+    # 3 + (380 − 51) / 50 = 9.58 ms; 30 xla learners 4 + 29 / 10 = 6.9 ms.
+    assert lines[0] == (
+        "octopus_study: 380 learners, replay pallas, at most 19.2 min"
+        " (9.58 ms × 120000 steps)"
+    )
+    heads = [line.split(",")[0] for line in lines if not line.startswith(" ")]
+    assert heads[1:6] == [
+        "octopus_study-replay_impl-xla: 30 learners",
+        "octopus_study-scaling-decay: 20 learners",
+        "octopus_study-scaling-current: 20 learners",
+        "octopus_study-hbar_floor-scaled: 20 learners",
+        "octopus_study-increment-exp: 20 learners",
+    ]
+    xla = next(line for line in lines if line.startswith(heads[1]))
+    assert xla.endswith("at most 13.8 min (6.90 ms × 120000 steps)")
+    assert lines[-1] == (
+        "at most 52.0 min of chunks on made-up (2026-12-21), compiles apart"
+    )
     assert "  const_1e-04                   30 seeds  (settings)" in lines
     assert "  critic.alpha0=0.8             10 seeds  (alpha0_critic)" in lines
+    assert study.ms_per_step(SCALING, "pallas", 26) == 2.5  # interpolated
 
 
 def test_a_grid_without_the_reference_is_refused(study, tmp_path, capsys):
