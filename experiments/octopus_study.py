@@ -37,7 +37,6 @@ reference arm (``--reference``, default ``fixed_point``).
 from __future__ import annotations
 
 import argparse
-import csv
 import datetime
 import json
 import pathlib
@@ -313,88 +312,14 @@ def ms_per_step(scaling: dict, replay_impl: str, learners: int) -> float:
 
 def analyse(out: pathlib.Path) -> pathlib.Path:
     """Tables, effects, per-question CSVs and figures from the study's CSVs."""
-    from acerjax.analysis import CURVE_COLUMNS, learning_curves, read_curves_csv
-    from acerjax.analysis import effects as fx
+    from acerjax.analysis.study_report import write_report
 
-    study = json.loads((out / "study.json").read_text())
-    reference = study["reference"]
-    start, stop = study["final_stage"]
-    program_of = {a: p["name"] for p in study["programs"] for a in p["arms"]}
-    rows = {
-        p["name"]: read_curves_csv(out / f"{p['name']}_curves.csv")
-        if (out / f"{p['name']}_curves.csv").exists()
-        else []
-        for p in study["programs"]
-    }
-    runs = {name: fx.per_run(r, start, stop) for name, r in rows.items()}
-    ref_runs = runs[program_of[reference]]
-    questions: dict[str, list[str]] = {}
-    for name, question, _, _ in study["arms"]:
-        if name != reference:
-            questions.setdefault(question, []).append(name)
-    (out / "questions").mkdir(exist_ok=True)
-    (out / "figures").mkdir(exist_ok=True)
-    lines = [
-        f"Final stage: episodes {start}–{stop - 1} of {study['episodes']};"
-        f" reference `{reference}`; {study['device']} ({study['backend']}),"
-        f" {study['date']}, commit {study['commit']}.",
-    ]
-    all_effects = []
-    if reference not in ref_runs:
-        lines.append(f"\nNo run of `{reference}` has reached the final stage yet.")
-        questions = {}
-    for question, names in questions.items():
-        present = {n: runs[program_of[n]][n] for n in names if n in runs[program_of[n]]}
-        found = fx.effects(
-            present,
-            reference,
-            list(present),
-            reference_runs=ref_runs,
-            distribution=question == "replay",
-        )
-        all_effects += fx.effects_csv_rows(question, found)
-        q_rows = [
-            r
-            for n in [reference, *names]
-            for r in rows[program_of[n]]
-            if r["setting"] == n
-        ]
-        q_csv = out / "questions" / f"{question}_curves.csv"
-        with q_csv.open("w", newline="") as f:
-            writer = csv.DictWriter(f, CURVE_COLUMNS, extrasaction="ignore")
-            writer.writeheader()
-            writer.writerows(q_rows)
-        curves = learning_curves(q_rows, smooth=max(1, (stop - start) // 2))
-        fx.plot_question(
-            curves,
-            {reference: ref_runs[reference], **present},
-            [reference, *names],
-            str(out / "figures" / f"{question}.png"),
-            title=f"{question}: {study['device']}, {study['date']}",
-            stage=(start, stop),
-        )
-        title = QUESTIONS.get(question, (question,))[0]
+    titles = {}
+    for question, (what, *_) in QUESTIONS.items():
         default = DEFAULTS.get(question)
-        ref_note = f" (reference: {default})" if default is not None else ""
-        test = (
-            "Welch's t and Kolmogorov–Smirnov" if question == "replay" else "Welch's t"
-        )
-        lines += [
-            "",
-            f"### {question}: {title}{ref_note}",
-            "",
-            f"Per-seed means of the final stage; test: {test} on the seed means.",
-            "",
-            fx.markdown_table(found, digits=DIGITS),
-        ]
-    if all_effects:
-        with (out / "effects.csv").open("w", newline="") as f:
-            writer = csv.DictWriter(f, list(all_effects[0]))
-            writer.writeheader()
-            writer.writerows(all_effects)
-    tables = out / "tables.md"
-    tables.write_text("\n".join(lines) + "\n")
-    return tables
+        note = "" if default is None else f" (reference: {default})"
+        titles[question] = what + note
+    return write_report(out, titles=titles, distribution=("replay",), digits=DIGITS)
 
 
 def export(out: pathlib.Path, to: pathlib.Path) -> None:
