@@ -36,7 +36,7 @@ from acerjax.acer import AcerConfig, hparam_grid, make_learner, validate_hparams
 from acerjax.acer.config import check_int
 from acerjax.analysis import CURVE_COLUMNS, learning_curves, plot_sweep
 from acerjax.analysis.curves import read_curves_csv, reward_per_step
-from acerjax.experiment.ablation import describe_arms, learner_batch
+from acerjax.experiment.ablation import Arm, describe_arms, learner_batch
 from acerjax.experiment.csvlog import CsvLogger, merge_logs
 from acerjax.experiment.progress import ChunkProgress
 from acerjax.experiment.runner import RunResult, run_chunks
@@ -87,7 +87,7 @@ class SweepSpec:
     env_steps: int = 120_000
     chunk_steps: int = 2_000
     seed: int = 0
-    arms: tuple = ()
+    arms: tuple[Arm, ...] = ()
 
     def __post_init__(self):
         for field in ("seeds", "env_steps", "chunk_steps"):

@@ -9,6 +9,7 @@ import dataclasses
 import json
 import pathlib
 import sys
+import tomllib
 
 import jax
 import numpy as np
@@ -58,8 +59,6 @@ def config():
 
 def test_a_toml_and_a_json_grid_give_the_same_arms(tmp_path):
     (tmp_path / "g.toml").write_text(GRID_TOML)
-    import tomllib
-
     (tmp_path / "g.json").write_text(json.dumps(tomllib.loads(GRID_TOML)))
     arms = load_grid(tmp_path / "g.toml")
     assert arms == load_grid(tmp_path / "g.json")
@@ -106,7 +105,7 @@ def test_a_bad_grid_is_refused_naming_the_entry(data, message):
 
 
 def test_static_options_split_the_grid_into_programs(config):
-    arms = parse_grid(json.loads(json.dumps(__import__("tomllib").loads(GRID_TOML))))
+    arms = parse_grid(tomllib.loads(GRID_TOML))
     arms += axis_arms("replay_impl", ["pallas"], seeds=2)
     got = programs(config, arms)
     assert [(p.tag, [a.name for a in p.arms], p.learners) for p in got] == [
