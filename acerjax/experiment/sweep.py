@@ -251,10 +251,11 @@ def _learners(spec: SweepSpec):
         )
         parts.append((hparams, names, [i % spec.seeds for i in range(len(names))]))
     if spec.arms:
-        parts.append(learner_batch(spec.config, spec.arms))
-        clash = sorted(set(parts[0][1]) & {a.name for a in spec.arms})
-        if len(parts) == 2 and clash:
+        paper = set(parts[0][1]) if parts else set()
+        clash = sorted(paper & {a.name for a in spec.arms})
+        if clash:
             raise ValueError(f"arms repeat settings of the paper grid: {clash}")
+        parts.append(learner_batch(spec.config, spec.arms))
     hparams = jax.tree.map(lambda *xs: jnp.concatenate(xs), *[p[0] for p in parts])
     return hparams, sum((p[1] for p in parts), []), sum((p[2] for p in parts), [])
 
