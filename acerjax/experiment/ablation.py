@@ -173,17 +173,17 @@ def apply_arm(config: AcerConfig, arm: Arm) -> tuple[AcerConfig, AcerHParams]:
             hp = _constant(hp, value)
         else:
             module, _, field = key.rpartition(".")
-            if module == "":
+            if not module:  # a leaf of AcerHParams
                 hp = hp.replace(**{field: value})
+                continue
             for name in _MODULES if module == "fixed_point" else (module,):
-                if name in _MODULES:
-                    fp = getattr(hp, name).replace(**{field: value})
-                    hp = hp.replace(**{name: fp})
+                fp = getattr(hp, name).replace(**{field: value})
+                hp = hp.replace(**{name: fp})
     if not arm.static:
         return config, hp  # the base program's own config
     try:
-        config = config.replace(hparams=_with_statics(config.hparams, hp))
-        config = config.replace(replay_impl=replay_impl)
+        hparams = _with_statics(config.hparams, hp)
+        config = config.replace(hparams=hparams, replay_impl=replay_impl)
     except ValueError as err:
         raise ValueError(f"arm {arm.name!r}: {err}") from None
     return config, hp

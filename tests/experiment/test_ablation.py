@@ -135,6 +135,12 @@ def test_static_options_split_the_grid_into_programs(config):
         ValueError, match="arm 'x': replay_impl='pallas' needs the same"
     ):
         programs(config, [one_sided])
+    # ... but a one-sided option with the XLA replay is a program of its own.
+    fused = config.replace(replay_impl="pallas")
+    xla = Arm("y", (("actor_fixed_point.scaling", "decay"), ("replay_impl", "xla")))
+    (program,) = programs(fused, [xla])
+    assert program.config.replay_impl == "xla"
+    assert program.config.hparams.critic_fixed_point.scaling == "max"
 
 
 def test_learner_batch_holds_each_arms_leaves(config):
