@@ -12,7 +12,7 @@ sweep's steady state costs without first filling the database.
 
 Rows go by learner count, both replays at each, and are written to
 ``--json`` as they are measured; a ``--deadline`` (seconds) starts nothing
-new once passed (a program compiles in about a minute on a card).
+new once passed (each row records its compile-and-first-call time).
 
 Usage (one device call, ≤ 10 minutes)::
 

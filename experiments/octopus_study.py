@@ -424,8 +424,8 @@ def main(argv=None) -> int:
         if complete(out, spec):
             print(f"{spec.name}: complete")
             continue
-        # A program's first chunk waits for its compile (a minute or two on
-        # a card): none starts in the last PROGRAM_MARGIN seconds.
+        # A program's first chunk waits for its compile (and, on a resume,
+        # the restore): none starts in the last PROGRAM_MARGIN seconds.
         if deadline is not None and time.time() > deadline - PROGRAM_MARGIN:
             break
         run_sweep(
