@@ -225,6 +225,8 @@ def complete(out: pathlib.Path, spec) -> bool:
     if not path.exists():
         return False
     s = json.loads(path.read_text())
+    if s["settings"] != [a.name for a in spec.arms]:
+        return False  # another design's run: its checkpoint is refused by name
     frozen = len(s["faulted_learners"]) == s["learners"]
     return (
         frozen
@@ -234,7 +236,7 @@ def complete(out: pathlib.Path, spec) -> bool:
 
 
 def describe(specs, arms, size, reference: str) -> dict:
-    """What ``study.json`` records: the design, for the analysis and readers."""
+    """What ``study.json`` records: the design and this call (``calls``)."""
     import jax
 
     try:
@@ -243,11 +245,14 @@ def describe(specs, arms, size, reference: str) -> dict:
         ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         commit = None
-    return {
+    call = {
         "date": datetime.date.today().isoformat(),
         "device": jax.devices()[0].device_kind,
         "backend": jax.default_backend(),
         "commit": commit,
+    }
+    return {
+        "calls": [call],
         "reference": reference,
         "episodes": size["episodes"],
         "final_stage": [size["episodes"] - size["final"], size["episodes"]],
@@ -413,12 +418,20 @@ def main(argv=None) -> int:
             p.error(f"argument --scaling: {e}")
         return 0
 
+    from acerjax.experiment.checkpoint import CheckpointError
     from acerjax.experiment.sweep import run_sweep
 
     out.mkdir(parents=True, exist_ok=True)
-    (out / "study.json").write_text(
-        json.dumps(describe(specs, arms, size, args.reference), indent=1)
-    )
+    design = describe(specs, arms, size, args.reference)
+    record = out / "study.json"
+    if record.exists():
+        before = json.loads(record.read_text())
+        fields = ("reference", "final_stage", "programs", "arms")
+        differ = [f for f in fields if before.get(f) != design[f]]
+        if differ:
+            p.exit(2, f"{p.prog}: error: {out} holds another study: {differ} differ\n")
+        design["calls"] = before["calls"] + design["calls"]  # every call's device
+    record.write_text(json.dumps(design, indent=1))
     deadline = None if args.deadline is None else start + args.deadline
     for spec in specs:
         if complete(out, spec):
@@ -428,13 +441,16 @@ def main(argv=None) -> int:
         # the restore): none starts in the last PROGRAM_MARGIN seconds.
         if deadline is not None and time.time() > deadline - PROGRAM_MARGIN:
             break
-        run_sweep(
-            spec,
-            out,
-            progress=False if args.no_progress else None,
-            smooth=max(1, size["final"] // 2),
-            deadline=deadline,
-        )
+        try:
+            run_sweep(
+                spec,
+                out,
+                progress=False if args.no_progress else None,
+                smooth=max(1, size["final"] // 2),
+                deadline=deadline,
+            )
+        except CheckpointError as e:  # another design in the same --out
+            p.exit(2, f"{p.prog}: error: {e}\n")
         print(
             f"{spec.name}: {'complete' if complete(out, spec) else 'stopped'}"
             f" after {time.time() - start:.0f} s",

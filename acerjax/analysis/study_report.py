@@ -5,7 +5,8 @@ A study (``experiments/octopus_study.py``) leaves in its folder one
 naming the arm) and ``study.json``: ``programs`` (``name``, ``arms``),
 ``arms`` (rows ``[name, question, seeds, overrides]``), ``reference`` (the arm
 every other is compared with), ``final_stage`` (``[start, stop)`` episodes),
-``episodes``, ``device``, ``backend``, ``date`` and ``commit``.
+``episodes`` and ``calls`` (each call's ``date``, ``device``, ``backend``,
+``commit``).
 :func:`write_report` turns them into, in the same folder:
 
 * ``questions/{question}_curves.csv``: the question's arms and the
@@ -46,6 +47,12 @@ def write_report(
     titles = titles or {}
     digits = digits or {}
     study = json.loads((out / "study.json").read_text())
+    runs_on = "; ".join(
+        dict.fromkeys(
+            f"{c['device']} ({c['backend']}), {c['date']}, commit {c['commit']}"
+            for c in study["calls"]
+        )
+    )
     reference = study["reference"]
     start, stop = study["final_stage"]
     program_of = {a: p["name"] for p in study["programs"] for a in p["arms"]}
@@ -65,8 +72,8 @@ def write_report(
     (out / "figures").mkdir(exist_ok=True)
     lines = [
         f"Final stage: episodes {start}–{stop - 1} of {study['episodes']};"
-        f" reference `{reference}`; {study['device']} ({study['backend']}),"
-        f" {study['date']}, commit {study['commit']}.",
+        f" reference `{reference}`; run by {len(study['calls'])} calls on"
+        f" {runs_on}.",
     ]
     all_effects = []
     if reference not in ref_runs:
@@ -99,7 +106,7 @@ def write_report(
             {reference: ref_runs[reference], **present},
             [reference, *names],
             str(out / "figures" / f"{question}.png"),
-            title=f"{question}: {study['device']}, {study['date']}",
+            title=f"{question}: {runs_on}",
             stage=(start, stop),
         )
         with_ks = question in distribution

@@ -122,6 +122,10 @@ def test_a_rerun_of_a_complete_study_runs_nothing(study, tiny_run, capsys):
     assert study.main(argv) == 0
     assert "octopus_study: complete" in capsys.readouterr().out
     assert (out / "octopus_study_curves.csv").read_text() == before
+    # Each call is recorded with its device; the tables say where they ran.
+    calls = json.loads((out / "study.json").read_text())["calls"]
+    assert len(calls) == 2 and calls[0]["backend"] == "cpu"
+    assert "run by 2 calls on cpu (cpu), " in (out / "tables.md").read_text()
 
 
 def test_a_call_past_its_deadline_starts_no_program(study, tmp_path, capsys):
@@ -131,3 +135,16 @@ def test_a_call_past_its_deadline_starts_no_program(study, tmp_path, capsys):
     assert "not finished: ['octopus_study', 'octopus_study-hbar_floor-scaled']" in out
     assert not list(tmp_path.glob("*_curves.csv"))
     assert (tmp_path / "export" / "study.json").exists()
+
+
+def test_another_design_in_the_same_folder_is_refused(study, tiny_run, capsys):
+    out, argv = tiny_run
+    other = [a if a != "k0" else "n_min" for a in argv]  # other arms, same program
+    with pytest.raises(SystemExit) as err:
+        study.main(other)
+    assert err.value.code == 2
+    err = capsys.readouterr().err
+    assert f"error: {out} holds another study: ['programs', 'arms'] differ" in err
+    assert json.loads((out / "study.json").read_text())["programs"][0]["arms"][1] == (
+        "k0=0"
+    )  # the record of the run in the folder is kept
