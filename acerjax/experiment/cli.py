@@ -152,6 +152,13 @@ class SweepScript:
             help="the replay step: the XLA reference or the fused Pallas kernel "
             "(docs/kernels.md; interpret mode, slow, off a GPU)",
         )
+        p.add_argument(
+            "--grid",
+            default=None,
+            help="a TOML or JSON file of further settings on the learner axis "
+            "(acerjax.experiment.ablation; numeric overrides only, seeds from "
+            "--seeds unless the file names them)",
+        )
         p.add_argument("--out", default=None, help="results folder")
         p.add_argument("--ckpt-dir", default=None, help="checkpoint folder")
         p.add_argument(
@@ -197,9 +204,14 @@ class SweepScript:
                 spec = dataclasses.replace(
                     spec, checkpoint_every_s=args.checkpoint_every_s
                 )
-            return args, spec, out
         except ValueError as e:  # a combination of flags the spec refuses
             p.error(str(e))
+        if args.grid is None:
+            return args, spec, out
+        try:
+            return args, with_grid(spec, args.grid), out
+        except (ValueError, OSError) as e:  # a bad or missing grid file
+            p.error(f"argument --grid: {e}")
 
     def main(self, argv: list[str] | None = None, *, file: IO[str] | None = None):
         """Runs (or resumes) the sweep of ``argv`` and reports to ``file``.
@@ -238,6 +250,21 @@ class SweepScript:
         if result.stopped_by_request:
             sys.exit(EXIT_STOPPED)
         return result
+
+
+def with_grid(spec, path: str):
+    """``spec`` with the arms of the grid file ``path`` (one program only)."""
+    from acerjax.experiment.ablation import load_grid
+
+    arms = load_grid(path, seeds=spec.seeds)
+    static = [a.name for a in arms if a.static]
+    if static:
+        raise ValueError(
+            f"arms {static} change static options (scaling, hbar_floor, increment,"
+            " replay_impl): one sweep is one program; experiments/octopus_study.py"
+            " runs such a grid as several"
+        )
+    return dataclasses.replace(spec, arms=tuple(arms))
 
 
 def sweep_report(result, *, wall_seconds: float, stages: int = 4) -> str:
