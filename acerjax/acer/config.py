@@ -29,7 +29,15 @@ from acerjax.acer.step_rules import DEFAULT_STEP_RULE, FixedPointRule, StepRule
 from acerjax.envs.base import BoxActions, DiscreteActions, Environment
 from acerjax.optim import FixedPointHyperParams, check_hyperparams
 
-REPLAY_IMPLS = ("xla", "pallas")
+REPLAY_IMPLS = ("auto", "xla", "pallas")
+FUSED_MAX_HIDDEN = 128
+"""The widest hidden layer the fused replay is offered for.
+
+Measured on an H200 (50 learners, per environment step, ``docs/kernels.md``):
+the octopus's 50/100-unit perceptrons replay in 2.56 ms fused against 7.7 ms
+with XLA; the half-cheetah's 160-unit ones (padded to 256) in 22.4 ms fused
+against 3.26 ms with XLA, so wider networks replay with XLA.
+"""
 
 
 def check_int(name: str, value: Any, minimum: int = 1) -> None:
@@ -149,13 +157,16 @@ class AcerConfig:
       num_env_steps: environment steps of ``make_train``'s ``train``.
       step_rule: how θ and ν move given the gradient estimates (default the
         paper's fixed-point/constant rule, :mod:`acerjax.acer.step_rules`).
-      replay_impl: how the replay loop runs: ``"xla"`` (default, the
-        readable reference: a ``lax.scan`` of the replay step) or
-        ``"pallas"`` (the fused kernel :mod:`acerjax.kernels.replay`, one
-        launch per environment step for all learners; Pallas interpret mode
-        off a GPU). ``"pallas"`` supports the fixed-point/constant rule
+      replay_impl: how the replay loop runs: ``"xla"`` (the readable
+        reference: a ``lax.scan`` of the replay step), ``"pallas"`` (the
+        fused kernel :mod:`acerjax.kernels.replay`, one launch per
+        environment step for all learners; Pallas interpret mode off a GPU)
+        or ``"auto"`` (default): the faster one measured for the backend
+        and these networks (:attr:`effective_replay_impl`). ``"pallas"`` supports the
+        fixed-point/constant rule
         (:class:`~acerjax.acer.step_rules.FixedPointRule`) only, with the
-        same static fixed-point options for actor and critic.
+        same static fixed-point options for actor and critic, and hidden
+        layers of at most :data:`FUSED_MAX_HIDDEN` units.
     """
 
     env: Environment
@@ -171,7 +182,7 @@ class AcerConfig:
     max_episodes: int = 2000
     num_env_steps: int = 100_000
     step_rule: StepRule = DEFAULT_STEP_RULE
-    replay_impl: str = "xla"
+    replay_impl: str = "auto"
 
     def __post_init__(self):
         if not isinstance(self.env, Environment):
@@ -211,6 +222,15 @@ class AcerConfig:
             )
         if self.replay_impl != "pallas":
             return
+        widest = max(self.actor_hidden, self.critic_hidden)
+        if widest > FUSED_MAX_HIDDEN:
+            raise ValueError(
+                f"replay_impl='pallas' is offered for hidden layers of at most"
+                f" {FUSED_MAX_HIDDEN} units (it loses to XLA beyond: 22.4 ms vs"
+                f" 3.26 ms per environment step for 160 units on an H200), got"
+                f" actor_hidden={self.actor_hidden},"
+                f" critic_hidden={self.critic_hidden}; use replay_impl='xla'"
+            )
         if not isinstance(self.step_rule, FixedPointRule):
             raise ValueError(
                 "replay_impl='pallas' supports only the fixed-point/constant step"
@@ -228,9 +248,38 @@ class AcerConfig:
                     f" hparams.critic_fixed_point.{name}={c!r}"
                 )
 
+    @property
+    def effective_replay_impl(self) -> str:
+        """``replay_impl``, with ``"auto"`` resolved by :func:`default_replay_impl`."""
+        if self.replay_impl == "auto":
+            return default_replay_impl(self)
+        return self.replay_impl
+
+    def fused_replay_applies(self) -> bool:
+        """Whether ``replay_impl="pallas"`` would be accepted for this config."""
+        try:
+            self.replace(replay_impl="pallas")
+        except ValueError:
+            return False
+        return True
+
     def replace(self, **changes: Any) -> AcerConfig:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
+
+
+def default_replay_impl(config: AcerConfig, backend: str | None = None) -> str:
+    """``"pallas"`` on a GPU where the fused replay applies and won, else ``"xla"``.
+
+    The choice follows the measurements of ``docs/kernels.md``: on a GPU the
+    fused kernel is faster for networks up to :data:`FUSED_MAX_HIDDEN`
+    hidden units; off a GPU it runs in Pallas interpret mode (slow), so the
+    CPU replays with XLA.
+    """
+    backend = backend or jax.default_backend()
+    if backend == "gpu" and config.fused_replay_applies():
+        return "pallas"
+    return "xla"
 
 
 # The admissible interval of each leaf (the fixed-point modules' leaves are

@@ -287,7 +287,7 @@ class Learner:
     ) -> tuple[AgentState, jax.Array]:
         """``comp_steps`` replay steps, the j-th active iff j < ν.
 
-        ``config.replay_impl == "xla"`` (the reference): a ``lax.scan`` of
+        ``config.effective_replay_impl == "xla"`` (the reference): a ``lax.scan`` of
         :attr:`replay_step`. ``"pallas"``: the fused kernel
         (:func:`acerjax.kernels.replay_layout.fused_replay_one`) with the
         same random bits; under ``vmap`` all learners share one launch.
@@ -301,7 +301,7 @@ class Learner:
         if comp_steps == 0:
             return agent, jnp.bool_(True)
         bits = replay_bits(key, comp_steps)  # [comp_steps, 2]: one draw
-        if self.config.replay_impl == "pallas":
+        if self.config.effective_replay_impl == "pallas":
             return self._fused_replay_loop(agent, buffer, bits, num_replays, hparams)
 
         def replay_body(agent, xs):

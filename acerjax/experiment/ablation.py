@@ -19,7 +19,7 @@ Keys of an override:
 * ``constant``: ``"fixed_point"`` (the fixed-point learner) or a constant
   step-size β (actor = critic = β, Algorithm 2), as in
   :func:`~acerjax.acer.hparam_grid`;
-* ``replay_impl``: ``"xla"`` or ``"pallas"`` (a config field).
+* ``replay_impl``: ``"auto"``, ``"xla"`` or ``"pallas"`` (a config field).
 
 A grid file (TOML or JSON, :func:`load_grid`) names arms one by one
 (``[[arm]]``: ``name`` and a ``set`` table) or one factor at a time
@@ -66,7 +66,7 @@ _FP_FIELDS = tuple(f.name for f in dataclasses.fields(FixedPointHyperParams))
 _LEAVES = tuple(
     f.name for f in dataclasses.fields(AcerHParams) if f.name not in _MODULES
 )
-_REPLAY_IMPLS = ("xla", "pallas")
+_REPLAY_IMPLS = ("auto", "xla", "pallas")
 
 Value = bool | int | float | str
 

@@ -147,10 +147,11 @@ class SweepScript:
         )
         p.add_argument(
             "--replay-impl",
-            choices=("xla", "pallas"),
-            default="xla",
-            help="the replay step: the XLA reference or the fused Pallas kernel "
-            "(docs/kernels.md; interpret mode, slow, off a GPU)",
+            choices=("auto", "xla", "pallas"),
+            default="auto",
+            help="the replay step: the XLA reference, the fused Pallas kernel "
+            "(interpret mode, slow, off a GPU), or auto (default): the faster "
+            "one measured for this device and these networks (docs/kernels.md)",
         )
         p.add_argument(
             "--grid",

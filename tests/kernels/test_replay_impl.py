@@ -102,8 +102,23 @@ def test_pallas_replay_trains_as_the_xla_replay():
     assert np.max(np.abs(state_x.agent.actor_params - init.agent.actor_params)) > 1e-3
 
 
-def test_replay_impl_default_is_xla():
-    assert _config().replay_impl == "xla"
+def test_replay_impl_default_is_the_measured_fastest():
+    from acerjax.acer.config import default_replay_impl
+
+    config = _config()
+    assert config.replay_impl == "auto"
+    assert config.effective_replay_impl == "xla"  # this CPU: interpret mode is slow
+    assert default_replay_impl(config, "cpu") == "xla"
+    assert default_replay_impl(config, "gpu") == "pallas"  # small nets: fused won
+    wide = _config(actor_hidden=160, critic_hidden=160)
+    assert default_replay_impl(wide, "gpu") == "xla"  # XLA won for 160 units
+    adam = _config(step_rule=OptaxRule("adam"))
+    assert default_replay_impl(adam, "gpu") == "xla"  # the kernel has no optax
+
+
+def test_pallas_is_not_offered_where_it_lost():
+    with pytest.raises(ValueError, match="at most 128 units"):
+        _config(replay_impl="pallas", actor_hidden=160, critic_hidden=160)
 
 
 def test_unknown_replay_impl_names_the_field():
@@ -117,7 +132,7 @@ def test_unknown_replay_impl_names_the_field():
 def test_pallas_refuses_optax_step_rules(rule):
     with pytest.raises(ValueError, match="replay_impl='pallas' supports only"):
         _config(replay_impl="pallas", step_rule=rule)
-    assert _config(step_rule=rule).replay_impl == "xla"  # the XLA path takes it
+    assert _config(step_rule=rule).effective_replay_impl == "xla"  # XLA takes it
 
 
 def test_pallas_refuses_different_fixed_point_options():
