@@ -24,6 +24,7 @@ from acerjax.acer import (
     make_learner,
     make_train,
     octopus_preset,
+    paper_half_cheetah_preset,
     randomized_truncated_coefficient,
 )
 from acerjax.optim import (
@@ -50,6 +51,7 @@ __all__ = [
     "make_train",
     "nnx_value_and_grads_at_anchor",
     "octopus_preset",
+    "paper_half_cheetah_preset",
     "randomized_truncated_coefficient",
     "value_and_grads_at_anchor",
 ]

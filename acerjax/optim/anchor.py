@@ -187,21 +187,32 @@ def value_and_grad_pair(
 def chain_at_anchor(
     *transforms: optax.GradientTransformation,
 ) -> optax.GradientTransformationExtraArgs:
-    """``optax.chain`` whose transforms before the last act on both gradients.
+    r"""``optax.chain`` whose transforms before the last act on both gradients.
 
     ``optax.chain`` hands every transform the same extra arguments, so in
     ``optax.chain(optax.clip_by_global_norm(1.0), fixed_point())`` the clip
     changes g(θ, ξ) but not g(θ*, ξ): the two no longer estimate the same
     thing, ‖G − G*‖² grows while the clip is active and the fixed point halves
     β again and again. Here each transform before the last is applied to
-    ``updates`` and to ``grads_at_anchor`` alike (each clipped by its own norm:
-    the clipped gradient is the estimator whose step-size is estimated), and
-    the last (``fixed_point``, or a ``multi_transform`` of them) gets both.
+    ``updates`` with ``params`` = θ and to ``grads_at_anchor`` with ``params`` =
+    θ* (the anchor, from the last transform's state), each clipped by its own
+    norm: the transformed gradient is the estimator whose step-size is
+    estimated. The last (``fixed_point``, or a ``multi_transform`` of them)
+    gets both.
+
+    Weight decay: ``chain_at_anchor(optax.add_decayed_weights(λ),
+    fixed_point())`` hands the fixed point g + λθ and g* + λθ*, the two
+    gradients of ℓ(θ, ξ) + ½λ‖θ‖² (the same as adding that term to the loss
+    given to :func:`value_and_grads_at_anchor`); β is then estimated for the
+    regularised loss. Put the decay before ``fixed_point``, not after: the
+    fixed point returns the step to its next point θ* − βG, and anything added
+    after it is undone at the next update.
 
     Args:
       *transforms: transforms before the last hold no arrays in their state
-        and do not read ``params`` (``clip_by_global_norm``, ``clip``,
-        ``scale``, ...); the last takes ``grads_at_anchor``.
+        (``clip_by_global_norm``, ``clip``, ``scale``, ``add_decayed_weights``,
+        ``masked`` of these, ``keep_params_nonnegative``,
+        ``scale_by_trust_ratio``, ...); the last takes ``grads_at_anchor``.
 
     Returns:
       An ``optax.GradientTransformationExtraArgs`` whose state is the tuple of
@@ -241,11 +252,19 @@ def chain_at_anchor(
                 "chain_at_anchor(...).update needs grads_at_anchor=g(θ*, ξ), the"
                 " gradient at the fixed point's anchor for the same sample"
             )
+        if params is None:
+            raise ValueError(
+                "chain_at_anchor(...).update needs params (θ for the side of"
+                " `updates`; the anchor θ* is taken from the fixed point's state)"
+            )
+        # g* was taken at θ* (the anchor held by the last state before this
+        # update): a transform that reads params (weight decay) must see θ*
+        # there, as it sees θ on the side of g.
+        anchor = anchor_params(state[-1], params) if pre else None
         new_state = []
         for t, s in zip(pre, state[:-1], strict=True):
             updates, new_s = t.update(updates, s, params, **extra)
-            # params=None: the anchor's gradient must not be mixed with θ.
-            grads_at_anchor, _ = t.update(grads_at_anchor, s, None, **extra)
+            grads_at_anchor, _ = t.update(grads_at_anchor, s, anchor, **extra)
             new_state.append(new_s)
         updates, new_s = last.update(
             updates, state[-1], params, grads_at_anchor=grads_at_anchor, **extra

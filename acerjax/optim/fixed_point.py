@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from acerjax.optim._eager_checks import warn_on_misuse
 from acerjax.optim._tree import STAT_DTYPE, acc_dtype, describe, is_masked, tree_sums
 
 Scaling = Literal["max", "decay", "current"]
@@ -512,6 +513,9 @@ def fixed_point(
             )
         grads_at_anchor = _restrict_to(updates, grads_at_anchor)
         _check_matches(updates, "updates", state.anchor, "state.anchor")
+        warn_on_misuse(
+            state, updates, grads_at_anchor, params, lambda: fixed_point_params(state)
+        )
         next_params, state = fixed_point_step(state, updates, grads_at_anchor, hp)
         delta = jax.tree.map(
             lambda nxt, p: (nxt.astype(acc_dtype(p.dtype)) - p).astype(p.dtype),

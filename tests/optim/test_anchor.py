@@ -11,6 +11,7 @@ from acerjax.optim import (
     anchor_params,
     chain_at_anchor,
     fixed_point,
+    fixed_point_params,
     fixed_point_states,
     value_and_grads_at_anchor,
 )
@@ -209,6 +210,8 @@ def _clip_run(opt, steps=60):
     return jax.lax.scan(step, (params, state), _samples(steps))[0]
 
 
+# Hand-picked g ≠ g* at θ = θ*, which fixed_point.update warns about.
+@pytest.mark.filterwarnings("ignore:fixed_point.update")
 def test_chain_at_anchor_clips_both_gradients_alike():
     clip = optax.clip_by_global_norm(1.0)
     opt = chain_at_anchor(clip, fixed_point())
@@ -249,3 +252,102 @@ def test_chain_at_anchor_errors():
         opt.update(jnp.ones(2), state, jnp.zeros(2))
     with pytest.raises(ValueError, match="at least one"):
         chain_at_anchor()
+
+
+# -- chain_at_anchor with transforms that read params ----------------------------
+
+_THETA_STAR = {"w": jnp.array([[0.5, -1.0], [2.0, 0.3]]), "b": jnp.array([-0.2, 0.4])}
+_G_SUM = {"w": jnp.array([[1.0, 2.0], [-1.0, 0.5]]), "b": jnp.array([0.3, -0.1])}
+_WD_MASK = {"w": True, "b": False}
+
+# Every stateless optax transform that reads params (the ones chain_at_anchor
+# accepts before the fixed point), with a mask as a tree and as a callable.
+_PARAM_READERS = {
+    "add_decayed_weights": lambda: optax.add_decayed_weights(0.1),
+    "add_decayed_weights(mask=tree)": lambda: optax.add_decayed_weights(
+        0.1, mask=_WD_MASK
+    ),
+    "add_decayed_weights(mask=fn)": lambda: optax.add_decayed_weights(
+        0.1, mask=lambda p: jax.tree.map(lambda x: x.ndim > 1, p)
+    ),
+    "masked(add_decayed_weights)": lambda: optax.masked(
+        optax.add_decayed_weights(0.1), _WD_MASK
+    ),
+    "keep_params_nonnegative": optax.keep_params_nonnegative,
+    "scale_by_trust_ratio": optax.scale_by_trust_ratio,
+    "scale_by_param_block_norm": optax.scale_by_param_block_norm,
+    "scale_by_param_block_rms": optax.scale_by_param_block_rms,
+}
+
+
+@pytest.mark.parametrize("name", sorted(_PARAM_READERS))
+def test_chain_at_anchor_hands_the_anchor_to_transforms_that_read_params(name):
+    make = _PARAM_READERS[name]
+    opt = chain_at_anchor(make(), fixed_point())
+    # A state in mid-period: anchor θ*, β = 0.25, one sample summed, so the
+    # current point θ = θ* − βG differs from θ*.
+    state = opt.init(_THETA_STAR)
+    fp = state[-1]._replace(
+        grad_sum=_G_SUM, step_size=jnp.float32(0.25), count=jnp.int32(1)
+    )
+    state = (*state[:-1], fp)
+    theta = fixed_point_params(fp)
+    g = {"w": jnp.array([[0.1, -0.2], [0.3, 0.4]]), "b": jnp.array([0.5, 0.6])}
+    g_star = jax.tree.map(lambda x: 0.9 * x + 0.05, g)
+    updates, new_state = opt.update(g, state, theta, grads_at_anchor=g_star)
+    # Reference: the transform applied by hand at θ to g and at θ* to g*.
+    t = make()
+    ref_g, _ = t.update(g, t.init(theta), theta)
+    ref_g_star, _ = t.update(g_star, t.init(theta), _THETA_STAR)
+    ref_updates, ref_fp = fixed_point().update(
+        ref_g, fp, theta, grads_at_anchor=ref_g_star
+    )
+    test_utils.assert_trees_all_close((updates, new_state[-1]), (ref_updates, ref_fp))
+    # The anchor side saw θ*, not θ: the two references differ.
+    ref_at_theta, _ = t.update(g_star, t.init(theta), theta)
+    assert not all(
+        jax.tree.leaves(jax.tree.map(jnp.allclose, ref_at_theta, ref_g_star))
+    )
+
+
+def test_weight_decay_before_the_fixed_point_is_the_l2_term_in_the_loss():
+    # chain_at_anchor(add_decayed_weights(λ), fp) on ℓ equals fp on
+    # ℓ + ½λ‖θ‖² (the gradient of ½λ‖θ‖² is λθ, at θ and at θ* alike).
+    lam = 0.05
+    l2 = lambda p, x: (
+        _loss(p, x) + 0.5 * lam * sum(jnp.sum(leaf**2) for leaf in jax.tree.leaves(p))
+    )
+
+    def run(opt, loss):
+        def body(carry, x):
+            params, state = carry
+            _, g, g_anchor = value_and_grads_at_anchor(loss, params, state, x)
+            updates, state = opt.update(g, state, params, grads_at_anchor=g_anchor)
+            return (optax.apply_updates(params, updates), state), None
+
+        init = (_PARAMS, opt.init(_PARAMS))
+        return jax.lax.scan(body, init, _samples(40))[0]
+
+    decayed = chain_at_anchor(optax.add_decayed_weights(lam), fixed_point(k0=0))
+    params, state = jax.jit(lambda: run(decayed, _loss))()
+    ref_params, ref_state = jax.jit(lambda: run(fixed_point(k0=0), l2))()
+    assert int(ref_state.num_periods) >= 2  # the anchor has moved off θ₀
+    # The two sum λθ and g in another order: equal up to float32 rounding.
+    test_utils.assert_trees_all_close(params, ref_params, rtol=1e-3, atol=1e-5)
+    test_utils.assert_trees_all_close(state[-1], ref_state, rtol=1e-3, atol=1e-5)
+
+
+def test_chain_at_anchor_with_weight_decay_as_in_the_issue_runs_eagerly():
+    opt = chain_at_anchor(optax.add_decayed_weights(1e-4), fixed_point())
+    params, state = _PARAMS, opt.init(_PARAMS)
+    for x in _samples(5):
+        params, state = _step(opt, params, state, x)
+    assert all(jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree.leaves(params))
+    assert isinstance(state[-1], FixedPointState) and int(state[-1].count) > 0
+
+
+def test_chain_at_anchor_needs_params():
+    opt = chain_at_anchor(optax.add_decayed_weights(1e-4), fixed_point())
+    state = opt.init(jnp.zeros(2))
+    with pytest.raises(ValueError, match="needs params"):
+        opt.update(jnp.ones(2), state, None, grads_at_anchor=jnp.ones(2))
