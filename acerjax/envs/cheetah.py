@@ -344,7 +344,8 @@ class HalfCheetah(Environment[HalfCheetahState, HalfCheetahParams]):
         Args:
           key: a PRNG key (unused: the dynamics are deterministic).
           state: the current state.
-          action: ``[6]`` torques; clipped to [-1, 1].
+          action: ``[6]`` torques, checked by ``action_space.check``; clipped
+            to [-1, 1].
           params: environment parameters (``max_steps``).
 
         Returns:
@@ -367,7 +368,8 @@ class HalfCheetah(Environment[HalfCheetahState, HalfCheetahParams]):
           (False, True)
         """
         del key
-        action = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
+        action = jnp.asarray(self.action_space.check(action), jnp.float32)
+        action = jnp.clip(action, -1.0, 1.0)
         qpos, qvel, warm, x = self._physics(
             state.qpos, state.qvel, state.qacc_warmstart, action
         )

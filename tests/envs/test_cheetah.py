@@ -400,3 +400,11 @@ def test_docstring_examples(fns):
             module, extraglobs={"jax": jax, "jnp": jnp}, raise_on_error=False
         )
         assert result.attempted > 0 and result.failed == 0, module.__name__
+
+
+def test_step_checks_the_action_before_the_physics(env):
+    # BoxActions.check runs first in step, so no state is needed to see it.
+    with pytest.raises(ValueError, match=r"BoxActions\(dim=6.*shape \(6,\)"):
+        env.step(jax.random.key(0), None, jnp.zeros(5), None)
+    with pytest.raises(ValueError, match=r"BoxActions\(dim=6.*not finite"):
+        env.step(jax.random.key(0), None, jnp.full(6, jnp.nan), None)

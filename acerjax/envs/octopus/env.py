@@ -58,7 +58,11 @@ class OctopusArm(Environment[OctopusState, OctopusParams]):
     Args:
       actions: ``"discrete"`` (int32 index into ``params.action_table``, 6
         actions, docs/octopus_arm.md §7) or ``"continuous"`` (``[30]``
-        activations, clamped to [0, 1]).
+        activations, clamped to [0, 1]). ``step`` checks actions with
+        ``action_space.check``: a wrong dtype or shape, or a concrete index
+        outside [0, 6), raises an error naming the space; under ``jit`` an
+        index outside [0, 6) is clipped to the nearest action and a non-finite
+        activation ends the episode as a non-finite step does.
       observation: ``"paper"`` (Table 1 of the paper) or ``"dotrl"`` (the C#
         port's variables, docs/octopus_arm.md §6.2; see
         :mod:`acerjax.envs.octopus.observation`).
@@ -217,8 +221,14 @@ class OctopusArm(Environment[OctopusState, OctopusParams]):
     # -- step ----------------------------------------------------------------
 
     def activations(self, action: jax.typing.ArrayLike, params: OctopusParams):
-        """The 30 muscle activations an action stands for (before clamping)."""
+        """The 30 muscle activations an action stands for (before clamping).
+
+        The action is checked by ``self.action_space.check`` (dtype, shape;
+        range when concrete; a traced discrete index outside [0, 6) is clipped
+        to the nearest action).
+        """
         validate_params(params)
+        action = self.action_space.check(action)
         if self.actions == "discrete":
             if jnp.shape(params.action_table)[0] != constants.N_DISCRETE_ACTIONS:
                 raise ValueError(
@@ -226,8 +236,8 @@ class OctopusArm(Environment[OctopusState, OctopusParams]):
                     f"{constants.N_DISCRETE_ACTIONS} actions, the table has "
                     f"{jnp.shape(params.action_table)[0]} rows"
                 )
-            return jnp.asarray(params.action_table)[jnp.asarray(action, jnp.int32)]
-        return jnp.asarray(action)
+            return jnp.asarray(params.action_table)[action]
+        return action
 
     def step(
         self,

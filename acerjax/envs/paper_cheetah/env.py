@@ -244,7 +244,7 @@ class PaperHalfCheetah(Environment[PaperCheetahState, PaperCheetahParams]):
         del key  # deterministic
         require_x64()
         validate_params(params)
-        action = jnp.asarray(action, jnp.float64)
+        action = jnp.asarray(self.action_space.check(action), jnp.float64)
         walker, physics = control_step(state.walker, action, params.control)
         raw = raw_observation(walker)
         ok = state_ok(raw)
