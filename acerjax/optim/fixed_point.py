@@ -405,6 +405,12 @@ def fixed_point(
 ) -> optax.GradientTransformationExtraArgs:
     r"""SGD with the fixed-point step-size estimate of Wawrzyński & Tanwani.
 
+    Each update moves ``params`` to the next point θ* − βG computed from the
+    state alone, so parameters changed between updates are overwritten. In
+    ``optax.chain(transform, fixed_point())`` the earlier transforms change
+    ``grads`` but not ``grads_at_anchor``: use
+    :func:`~acerjax.optim.chain_at_anchor` for clipping or weight decay.
+
     Estimation periods of fixed step-size β start at an anchor θ*; per sample ξ
     the gradient is evaluated at θ and at θ* with the same ξ and summed:
 
@@ -425,7 +431,15 @@ def fixed_point(
     both from a loss function). The returned updates move ``params`` to the algorithm's
     next point θ* − βG (computed from the state, so it does not depend on how
     ``params`` was produced; apart from rounding of ``params + updates``,
-    :func:`fixed_point_params` gives it exactly). Choices marked
+    :func:`fixed_point_params` gives it exactly). A change made to
+    ``params`` between updates (a clamp, a projection) is therefore undone by
+    the next update; there is no projection hook, because the instability
+    test and the period ends compare G and G* along the unprojected path
+    θ* − βG. Called outside ``jit``, ``update`` warns when ``params`` is not
+    the point it returned last, and when at the start of a period (θ = θ*)
+    ``grads`` and ``grads_at_anchor`` differ (an earlier transform of a plain
+    ``optax.chain`` changed only ``grads``, or the two were computed for
+    different samples); under ``jit`` nothing is checked. Choices marked
     [reconstructed] are rebuilt (``docs/fixed_point.md`` §2) where our copy
     of the paper is missing.
 
