@@ -1,25 +1,29 @@
-"""Writes the notebooks of this folder from the cell sources below.
+"""Writes the notebooks of this folder from the cell sources below, executed.
 
-The notebooks are generated so that they are reviewable as code and stored
-without outputs: edit this file, then run ``python notebooks/_build.py``.
-``tests/test_notebooks.py`` executes every notebook top to bottom with
-``ACERJAX_NOTEBOOK_TEST=1`` (small sizes) and checks that the committed files
-are what this script writes.
+The notebooks are generated so that they are reviewable as code: edit this
+file, then run ``python notebooks/_build.py [NAME.ipynb ...]``. It executes
+each notebook top to bottom at the ``small`` size on the CPU, in a fresh
+temporary folder, and stores the outputs (figures included, so a repository
+viewer shows them; stderr log lines are dropped). ``tests/test_notebooks.py``
+executes them again the same way, at the size they pick by default on a CPU,
+and checks that the committed cells are what this script writes.
 """
 
 from __future__ import annotations
 
+import os
 import pathlib
+import sys
+import tempfile
 
 import nbformat
 
 HERE = pathlib.Path(__file__).resolve().parent
 
 INSTALL = """\
-# Install acerjax if this kernel does not have it yet (a fresh Colab machine).
-# From a clone of the repository (this notebook in its notebooks/ folder) it
-# installs the checkout; elsewhere, clone the repository first:
-#   !git clone <the acerjax repository URL> && %cd acerjax/notebooks
+# Install acerjax if this kernel does not have it yet. acerjax installs from a
+# clone of its repository: open this notebook from the clone's notebooks/
+# folder and this cell installs that checkout (pip install -e ..).
 import importlib.util
 import pathlib
 import subprocess
@@ -38,11 +42,28 @@ if importlib.util.find_spec("acerjax") is None:
 """
 
 SIZE = """\
-# Sizes. The test suite sets ACERJAX_NOTEBOOK_TEST=1 to run this notebook in
-# seconds; set SMALL = False for a run that learns something.
+# Size of the run. By default the notebook picks one that finishes in minutes
+# on the machine it finds: "small" on a CPU, "medium" on a GPU or TPU. For the
+# full run, set SIZE = "full" below, or start Jupyter with
+# ACERJAX_NOTEBOOK_SIZE=full (see the first cell for what "full" costs).
 import os
 
-SMALL = os.environ.get("ACERJAX_NOTEBOOK_TEST") == "1"
+import jax
+
+SIZES = ("small", "medium", "full")
+SIZE = os.environ.get("ACERJAX_NOTEBOOK_SIZE") or (
+    "small" if jax.default_backend() == "cpu" else "medium"
+)
+if SIZE not in SIZES:
+    raise ValueError(f"ACERJAX_NOTEBOOK_SIZE must be one of {SIZES}, got {SIZE!r}")
+
+
+def sized(small, medium, full):
+    \"\"\"The value of a setting at this notebook's SIZE.\"\"\"
+    return {"small": small, "medium": medium, "full": full}[SIZE]
+
+
+print(f"size: {SIZE} (JAX backend: {jax.default_backend()})")
 """
 
 
@@ -66,11 +87,20 @@ octopus arm as one `jit(vmap(...))` program, plots the average reward and the
 efficiency (ratio of runs reaching the goal) with one-sigma bands, shows the
 step-sizes the method found, and renders a trained arm reaching for a goal.
 
-With `SMALL = True` (what the tests run) the budget is a few hundred
-environment steps with 5 replay steps each: it shows the mechanics, not
-learned behaviour. The paper's budget (240 episodes, 100 replay steps per
-step) takes hours on a CPU and is what `experiments/octopus.py --size paper`
-runs.
+**Size.** Opened as it is, the notebook runs at a size that finishes in
+minutes on the machine it finds (the size cell below prints which):
+
+- `small` on a CPU: 1 200 environment steps with 5 replay steps each, a few
+  minutes at most on a 2-core CPU. It shows the mechanics, not learned behaviour; the
+  outputs stored in this notebook are from this size.
+- `medium` on a GPU: 30 000 environment steps with the paper's 100 replay
+  steps each (a few minutes, estimated from the 8 ms per environment step
+  that `docs/RESULTS.md` measured for 50 such learners on an H100; not timed
+  as a notebook).
+- `full`: the paper's 150 000 steps (240 episodes and more), hours on a CPU.
+  Set `SIZE = "full"` in the size cell, or start Jupyter with
+  `ACERJAX_NOTEBOOK_SIZE=full`; `experiments/octopus.py --size paper` runs
+  the same budget as a checkpointed sweep.
 """),
     code(INSTALL),
     code(SIZE),
@@ -86,14 +116,14 @@ from acerjax.acer import LinearRamp
 from acerjax.analysis import learning_curves
 
 SEEDS = 10
-COMP_STEPS = 5 if SMALL else 100          # replay steps per environment step
-CHUNK = 300 if SMALL else 5_000           # environment steps per jitted call
-CHUNKS = 4 if SMALL else 30
+COMP_STEPS = sized(5, 100, 100)  # replay steps per environment step
+CHUNK = sized(300, 5_000, 5_000)  # environment steps per jitted call
+CHUNKS = sized(4, 6, 30)
 config = acerjax.octopus_preset(
     comp_steps=COMP_STEPS,
-    buffer_size=2_000 if SMALL else 10_000,
-    intensity=LinearRamp(min_capacity=100 if SMALL else 1_000),
-    max_episodes=100 if SMALL else 400,
+    buffer_size=sized(2_000, 10_000, 10_000),
+    intensity=LinearRamp(min_capacity=sized(100, 1_000, 1_000)),
+    max_episodes=sized(100, 400, 400),
 )
 print(config.env, "| actor", config.actor_hidden, "| critic", config.critic_hidden)
 """),
@@ -156,8 +186,6 @@ for ax in (ax_r, ax_e):
     ax.legend(fontsize=8)
 fig.tight_layout()
 fig.savefig("quickstart_curves.png", dpi=80)
-# Shown from the file, not with plt.show(): acerjax.analysis selects
-# matplotlib's Agg backend on import, which turns off inline plots.
 plt.close(fig)
 display(Image(filename="quickstart_curves.png"))
 """),
@@ -190,7 +218,7 @@ from acerjax.envs.octopus import render
 env = config.env
 params = env.default_params
 actor = jax.tree.map(lambda x: x[0], states.agent.actor_params)
-T = 60 if SMALL else 500
+T = sized(60, 500, 500)
 
 
 @jax.jit
@@ -210,7 +238,7 @@ def rollout(key):
 
 goal, positions, success = rollout(jax.random.key(1))
 print("goal reached:", bool(np.asarray(success).any()))
-gif = render.save_gif("quickstart_arm.gif", positions, goal, stride=2 if SMALL else 5)
+gif = render.save_gif("quickstart_arm.gif", positions, goal, stride=sized(2, 5, 5))
 display(Image(filename=gif))
 """),
 ]
@@ -236,6 +264,13 @@ Algorithm 3). Its one requirement: each update also needs the gradient at the
    `optax.multi_transform` with one fixed point per parameter group,
    `optax.inject_hyperparams` to change α₀ on the fly, flax `nnx.Optimizer`
    and flax linen's `TrainState`.
+
+**Size.** Opened as it is, the notebook picks a size that finishes in
+minutes on the machine it finds (the size cell below prints which): `small`
+on a CPU (500 online samples, 200 minibatches; the stored outputs are from
+this size), `medium` on a GPU, which is already the full size here (5 000
+samples, 2 000 minibatches). For the full size on a CPU, set `SIZE = "full"`
+in the size cell or start Jupyter with `ACERJAX_NOTEBOOK_SIZE=full`.
 """),
     code(INSTALL),
     code(SIZE),
@@ -252,7 +287,7 @@ from IPython.display import Image, display
 
 import acerjax
 
-STEPS = 500 if SMALL else 5_000
+STEPS = sized(500, 5_000, 5_000)
 """),
     md("""
 ## 1a. Online linear regression
@@ -443,7 +478,7 @@ from acerjax.optim import (
     value_and_grads_at_anchor,
 )
 
-BATCHES = 200 if SMALL else 2_000
+BATCHES = sized(200, 2_000, 2_000)
 
 
 def mse(params, x, y):
@@ -640,8 +675,20 @@ learners advanced by jitted chunks. After every chunk the whole carry is
 checkpointed (orbax, atomically) and the finished episodes are appended to
 `<out>/<name>_curves.csv`; calling it again resumes from the last checkpoint.
 
-The last section loads the half-cheetah results from `docs/results/`, when
-they exist, and draws the paper-style figures.
+The last sections load the octopus and half-cheetah results from
+`docs/results/` and draw the paper-style figures.
+
+**Size.** Opened as it is, the notebook picks a size that finishes in
+minutes on the machine it finds (the size cell below prints which): `small`
+on a CPU (2 seeds of the fixed point and one constant, 5 replay steps per
+environment step, 500 then 1 000 steps; the stored outputs are from this
+size), `medium` on a GPU, which is already the full size here (10 seeds × the
+fixed point and four constants, the paper's 100 replay steps, 10 000 then
+20 000 steps: a few minutes, estimated from the 8 ms per environment step
+that `docs/RESULTS.md` measured for these 50 learners on an H100; not timed as
+a notebook). For the full size on a CPU, set `SIZE = "full"` in the size
+cell or start Jupyter with `ACERJAX_NOTEBOOK_SIZE=full`. The paper-size
+sweep itself (240 episodes) is `experiments/octopus.py --size paper`.
 """),
     code(INSTALL),
     code(SIZE),
@@ -658,22 +705,23 @@ from acerjax.experiment.sweep import SweepSpec, run_sweep
 
 OUT = pathlib.Path("sweep_out")
 config = acerjax.octopus_preset(
-    comp_steps=5 if SMALL else 100,
-    buffer_size=2_000 if SMALL else 10_000,
-    intensity=LinearRamp(min_capacity=100 if SMALL else 1_000),
-    max_episodes=100 if SMALL else 400,
+    comp_steps=sized(5, 100, 100),
+    buffer_size=sized(2_000, 10_000, 10_000),
+    intensity=LinearRamp(min_capacity=sized(100, 1_000, 1_000)),
+    max_episodes=sized(100, 400, 400),
 )
-CHUNK = 250 if SMALL else 5_000
+CHUNK = sized(250, 5_000, 5_000)
+PAPER_CONSTANTS = (1e-1, 1e-2, 1e-3, 1e-4)
 
 
 def spec(env_steps):
     return SweepSpec(
         name="octopus",
         config=config,
-        constants=(1e-2,) if SMALL else (1e-1, 1e-2, 1e-3, 1e-4),
+        constants=sized((1e-2,), PAPER_CONSTANTS, PAPER_CONSTANTS),
         include_fixed_point=True,
-        seeds=2 if SMALL else 10,
-        episodes=20 if SMALL else 240,
+        seeds=sized(2, 10, 10),
+        episodes=sized(20, 240, 240),
         env_steps=env_steps,
         chunk_steps=CHUNK,
     )
@@ -757,7 +805,8 @@ check of the pipeline, not of the paper's claims.
     code("""
 candidates = [
     (results / "cheetah_curves.csv", "full GPU run"),
-    (results / "small_cpu" / "cheetah_curves.csv", "small CPU run, 2 seeds × 20 episodes"),
+    (results / "small_cpu" / "cheetah_curves.csv",
+     "small CPU run, 2 seeds × 20 episodes"),
 ]
 cheetah_csv, label = next((p, what) for p, what in candidates if p.exists())
 print(f"half-cheetah results: {cheetah_csv.relative_to(results.parent)} ({label})")
@@ -792,10 +841,49 @@ def build(name: str) -> nbformat.NotebookNode:
     return nb
 
 
-def main() -> None:
-    for name in NOTEBOOKS:
-        nbformat.write(build(name), HERE / name)
+def execute(
+    nb: nbformat.NotebookNode, workdir: pathlib.Path, timeout: int = 600
+) -> nbformat.NotebookNode:
+    """Runs ``nb`` in place in ``workdir`` with this interpreter's kernel.
+
+    The kernel inherits this process's environment: ``JAX_PLATFORMS=cpu`` and
+    no ``ACERJAX_NOTEBOOK_SIZE`` give the size a notebook picks on a CPU.
+    """
+    from nbclient import NotebookClient
+
+    NotebookClient(
+        nb,
+        # jupyter_client starts a spec whose argv[0] is "python" with
+        # sys.executable, i.e. this interpreter and its packages.
+        kernel_name="python3",
+        timeout=timeout,
+        record_timing=False,  # no timestamps in the stored cells
+        resources={"metadata": {"path": str(workdir)}},
+    ).execute()
+    return nb
+
+
+def drop_stderr(nb: nbformat.NotebookNode) -> nbformat.NotebookNode:
+    """``nb`` without stderr streams (library log lines, machine paths)."""
+    for cell in nb.cells:
+        if cell.cell_type == "code":
+            cell.outputs = [
+                out
+                for out in cell.outputs
+                if not (out.output_type == "stream" and out.get("name") == "stderr")
+            ]
+    return nb
+
+
+def main(names: list[str]) -> None:
+    os.environ["JAX_PLATFORMS"] = "cpu"
+    os.environ.pop("ACERJAX_NOTEBOOK_SIZE", None)
+    for name in names or NOTEBOOKS:
+        with tempfile.TemporaryDirectory() as workdir:
+            nb = execute(build(name), pathlib.Path(workdir))
+        nbformat.write(drop_stderr(nb), HERE / name)
+        print("wrote", name)
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])  # the notebooks named, or all

@@ -1,19 +1,22 @@
-"""The notebooks run top to bottom (small sizes) and are what _build.py writes.
+"""The notebooks run top to bottom at their default CPU size, as stored.
 
-Each notebook is executed with ``nbclient`` in a fresh temporary working
-directory with ``ACERJAX_NOTEBOOK_TEST=1`` (the notebooks' ``SMALL`` sizes);
-the kernel inherits this process's environment, JAX compilation cache
-included, so a second run skips most compiles.
+Each notebook is executed with ``nbclient`` (``_build.execute``, the builder's
+own path) in a fresh temporary working directory with ``JAX_PLATFORMS=cpu``
+and no ``ACERJAX_NOTEBOOK_SIZE``: the size a notebook picks when opened on a
+CPU. The kernel inherits this process's environment, JAX compilation cache
+included, so a second run skips most compiles. The committed notebooks hold
+outputs (a repository viewer shows the figures); their cells must be the ones
+``_build.py`` writes.
 """
 
 from __future__ import annotations
 
 import importlib.util
-import os
 import pathlib
 
 import jax
 import nbformat
+import pytest
 from PIL import Image
 
 NOTEBOOKS = pathlib.Path(__file__).resolve().parents[1] / "notebooks"
@@ -27,22 +30,14 @@ def _build_module():
 
 
 def _execute(name: str, workdir: pathlib.Path, monkeypatch) -> nbformat.NotebookNode:
-    from nbclient import NotebookClient
-
-    monkeypatch.setenv("ACERJAX_NOTEBOOK_TEST", "1")
+    monkeypatch.delenv("ACERJAX_NOTEBOOK_SIZE", raising=False)
     monkeypatch.setenv("JAX_PLATFORMS", "cpu")
     cache = jax.config.jax_compilation_cache_dir
     if cache:
         monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(cache))
-    nb = nbformat.read(NOTEBOOKS / name, as_version=4)
-    NotebookClient(
-        nb,
-        # jupyter_client starts a spec whose argv[0] is "python" with
-        # sys.executable, i.e. this interpreter and its packages.
-        kernel_name="python3",
-        timeout=600,
-        resources={"metadata": {"path": str(workdir)}},
-    ).execute()
+    build = _build_module()
+    nb = build.execute(nbformat.read(NOTEBOOKS / name, as_version=4), workdir)
+    assert "size: small (JAX backend: cpu)" in _stdout(nb), name
     return nb
 
 
@@ -65,16 +60,26 @@ def _has_image(nb: nbformat.NotebookNode, mime: str) -> bool:
     )
 
 
-def test_committed_notebooks_are_the_generated_ones_without_outputs():
+def _sources(nb: nbformat.NotebookNode) -> list[tuple[str, str, str]]:
+    return [(c.cell_type, c.id, c.source) for c in nb.cells]
+
+
+@pytest.mark.parametrize(
+    "name", ["quickstart.ipynb", "fixed_point_optax.ipynb", "sweeps.ipynb"]
+)
+def test_committed_notebooks_are_generated_and_hold_small_size_outputs(name):
     build = _build_module()
-    for name in build.NOTEBOOKS:
-        committed = nbformat.read(NOTEBOOKS / name, as_version=4)
-        assert committed == build.build(name), (
-            f"rerun python notebooks/_build.py ({name})"
-        )
-        for cell in committed.cells:
-            if cell.cell_type == "code":
-                assert not cell.outputs and cell.execution_count is None, name
+    assert name in build.NOTEBOOKS
+    committed = nbformat.read(NOTEBOOKS / name, as_version=4)
+    assert _sources(committed) == _sources(build.build(name)), (
+        f"rerun python notebooks/_build.py ({name})"
+    )
+    assert committed.metadata["kernelspec"]["name"] == "python3"
+    code = [c for c in committed.cells if c.cell_type == "code"]
+    assert all(c.execution_count is not None for c in code), f"{name}: not run"
+    assert _has_image(committed, "image/png"), name  # a figure to show
+    assert "size: small (JAX backend: cpu)" in _stdout(committed), name
+    assert not any(out.get("name") == "stderr" for c in code for out in c.outputs), name
 
 
 def test_notebooks_open_with_an_install_cell_then_only_import_acerjax():
@@ -84,6 +89,37 @@ def test_notebooks_open_with_an_install_cell_then_only_import_acerjax():
         first_code = next(c for c in nb.cells if c.cell_type == "code")
         assert 'find_spec("acerjax") is None' in first_code.source, name
         assert "pip" in first_code.source, name
+
+
+def _size_cell(monkeypatch, backend: str, env: str | None) -> dict:
+    if env is None:
+        monkeypatch.delenv("ACERJAX_NOTEBOOK_SIZE", raising=False)
+    else:
+        monkeypatch.setenv("ACERJAX_NOTEBOOK_SIZE", env)
+    monkeypatch.setattr(jax, "default_backend", lambda: backend)
+    namespace: dict = {}
+    exec(_build_module().SIZE, namespace)  # noqa: S102
+    return namespace
+
+
+def test_the_default_size_is_small_on_a_cpu_and_medium_on_a_gpu(monkeypatch):
+    for backend, size in (("cpu", "small"), ("gpu", "medium"), ("tpu", "medium")):
+        ns = _size_cell(monkeypatch, backend, None)
+        assert ns["SIZE"] == size
+        assert ns["sized"](1, 2, 3) == {"small": 1, "medium": 2, "full": 3}[size]
+    assert _size_cell(monkeypatch, "cpu", "full")["SIZE"] == "full"
+    with pytest.raises(ValueError, match="ACERJAX_NOTEBOOK_SIZE must be one of"):
+        _size_cell(monkeypatch, "cpu", "huge")
+
+
+def test_every_notebook_says_at_the_top_how_to_get_the_full_run():
+    build = _build_module()
+    for name in build.NOTEBOOKS:
+        intro = build.build(name).cells[0]
+        assert intro.cell_type == "markdown", name
+        assert "ACERJAX_NOTEBOOK_SIZE=full" in intro.source, name
+        assert 'SIZE = "full"' in intro.source, name
+        assert "sized(" in "".join(c.source for c in build.build(name).cells)
 
 
 def test_quickstart(tmp_path, monkeypatch):
@@ -150,4 +186,3 @@ def test_sweeps(tmp_path, monkeypatch):
         assert "small_cpu/cheetah_curves.csv (small CPU run" in out
     assert "fixed_point " in out and (tmp_path / "cheetah_figures").is_dir()
     assert any((tmp_path / "cheetah_figures").glob("cheetah_return*.png"))
-    assert os.environ.get("ACERJAX_NOTEBOOK_TEST") == "1"
