@@ -238,9 +238,10 @@ def test_updates_reach_the_algorithms_next_point_whatever_params_were():
     # lands on θ* − βG computed from the state.
     shifted = jax.tree.map(lambda p: p + 0.37, params)
     g = _noisy_grad(params, key)
-    updates, new_state = opt.update(
-        g, state, shifted, grads_at_anchor=_noisy_grad(state.anchor, key)
-    )
+    with pytest.warns(UserWarning, match="overwritten"):  # said outside jit
+        updates, new_state = opt.update(
+            g, state, shifted, grads_at_anchor=_noisy_grad(state.anchor, key)
+        )
     test_utils.assert_trees_all_close(
         optax.apply_updates(shifted, updates), fixed_point_params(new_state), atol=1e-6
     )
