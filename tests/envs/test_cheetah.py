@@ -408,3 +408,12 @@ def test_step_checks_the_action_before_the_physics(env):
         env.step(jax.random.key(0), None, jnp.zeros(5), None)
     with pytest.raises(ValueError, match=r"BoxActions\(dim=6.*not finite"):
         env.step(jax.random.key(0), None, jnp.full(6, jnp.nan), None)
+
+
+def test_under_jit_a_nan_action_is_flagged_as_diverged(env, fns):
+    # Values are unknown while tracing: the NaN reaches MJX and the
+    # non-finite observation is reported by info["diverged"].
+    params = env.default_params
+    _, state = fns["reset"](jax.random.key(12), params)
+    nan = jnp.zeros(6).at[1].set(jnp.nan)
+    assert fns["step"](jax.random.key(0), state, nan, params)[5]["diverged"]
