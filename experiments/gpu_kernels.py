@@ -96,16 +96,19 @@ def ptxas_path() -> str:
     return found
 
 
-def kernel_resources(fn, inputs, device: jax.Device, arch: str = "sm_90a") -> dict:
+def kernel_resources(
+    fn, inputs, device: jax.Device, arch: str = "sm_90a"
+) -> tuple[dict, str]:
     """Registers, stack and spills of every GPU kernel of ``fn``, by name.
 
     Compiles ``fn`` for ``device`` with XLA's dump switched on, then runs
     ``ptxas -v`` on the PTX XLA wrote (the card's own assembler would
-    report the same for this architecture). Returns ``{kernel: {"registers",
-    "stack_bytes", "spill_store_bytes", "spill_load_bytes", "smem_bytes"}}``.
+    report the same for this architecture). Returns ``({kernel: {"registers",
+    "stack_bytes", "spill_store_bytes", "spill_load_bytes", "smem_bytes"}},
+    optimized HLO text)``.
     """
     with tempfile.TemporaryDirectory() as dump:
-        fn.lower(*on_device(inputs, device)).compile(
+        compiled = fn.lower(*on_device(inputs, device)).compile(
             compiler_options={"xla_dump_to": dump}
         )
         report = {}
@@ -134,7 +137,7 @@ def kernel_resources(fn, inputs, device: jax.Device, arch: str = "sm_90a") -> di
                     report[name].update(
                         registers=int(m.group(1)), smem_bytes=int(m.group(2) or 0)
                     )
-    return report
+    return report, compiled.as_text()
 
 
 def count_kernels(
