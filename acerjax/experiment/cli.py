@@ -19,6 +19,12 @@ import time
 from collections.abc import Callable, Mapping
 from typing import IO, Any
 
+from acerjax.experiment.writers import (
+    add_writer_flags,
+    check_writer_flags,
+    make_writers,
+)
+
 
 class SweepParser(argparse.ArgumentParser):
     """An ``ArgumentParser`` whose errors are one line and that reads ``-1e-2``.
@@ -144,6 +150,7 @@ class SweepScript:
             help="draw the bar even when stderr is no terminal (by default a "
             "log that is no terminal gets one line per chunk)",
         )
+        add_writer_flags(p)
         self.add_flags(p)
         return p
 
@@ -164,6 +171,8 @@ class SweepScript:
         for flag, path in (("--out", out), ("--ckpt-dir", args.ckpt_dir)):
             if path is not None and pathlib.Path(path).is_file():
                 p.error(f"argument {flag}: {path} is a file, not a folder")
+        if (error := check_writer_flags(args)) is not None:
+            p.error(error)
         maybe_initialize_distributed()
         try:
             return args, self.build_spec(args, self.sizes[args.size]), out
@@ -183,6 +192,10 @@ class SweepScript:
         start = time.perf_counter()
         args, spec, out = self.parse(argv)
         try:
+            writers = make_writers(args, spec, out)
+        except ValueError as e:
+            self.parser().error(str(e))
+        try:
             result = run_sweep(
                 spec,
                 out,
@@ -190,6 +203,7 @@ class SweepScript:
                 resume=not args.no_resume,
                 progress=False if args.no_progress else args.progress or None,
                 smooth=self.smooth,
+                writers=writers,
             )
         except (CheckpointError, FileExistsError) as e:
             # E.g. the same --out with other flags: the checkpoint names the

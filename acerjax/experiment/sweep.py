@@ -51,6 +51,7 @@ from acerjax.experiment.sharding import (
     sync_processes,
     unpad,
 )
+from acerjax.experiment.writers import ChunkClock, MetricWriter
 
 # The extra leading column of a per-process log: the learner's index in the
 # batch, which orders the merged rows as one process orders them.
@@ -329,8 +330,12 @@ def open_log(spec: SweepSpec, out: pathlib.Path) -> CsvLogger:
     return CsvLogger(path, (LEARNER, *CURVE_COLUMNS))
 
 
-def log_chunk(log, spec: SweepSpec, batch: SweepBatch, chunk: int, view) -> None:
-    """Step 3 (after each chunk): appends the episodes the chunk finished."""
+def log_chunk(log, spec: SweepSpec, batch: SweepBatch, chunk: int, view) -> list:
+    """Step 3 (after each chunk): appends the episodes the chunk finished.
+
+    Returns:
+      The rows appended (dicts of the CSV's columns).
+    """
     m = {k: v for k, v in view.local.items() if k.startswith("episode/")}
     capacity = m["episode/return"].shape[1]
     rows = []
@@ -353,6 +358,7 @@ def log_chunk(log, spec: SweepSpec, batch: SweepBatch, chunk: int, view) -> None
                 }
             )
     log.append(chunk, rows)
+    return rows
 
 
 def make_progress(spec: SweepSpec, batch: SweepBatch, enabled: bool | None):
@@ -485,6 +491,7 @@ def run_sweep(
     progress: bool | None = None,
     smooth: int = 10,
     devices: Sequence[jax.Device] | None = None,
+    writers: Sequence[MetricWriter] = (),
 ) -> SweepResult:
     """Runs (or resumes) a sweep and writes its CSV, figures and a summary.
 
@@ -503,6 +510,9 @@ def run_sweep(
       smooth: moving-average window (episodes) of the figures.
       devices: the devices the learners are sharded over (default
         ``jax.devices()``, of every process).
+      writers: metric writers that get each chunk's CSV rows and throughput
+        too, rewound with the CSV on resume (:mod:`acerjax.experiment.writers`);
+        closed when the run ends.
 
     Returns:
       A :class:`SweepResult`.
@@ -517,25 +527,45 @@ def run_sweep(
     log = open_log(spec, out)
     chunk_times = [time.perf_counter()]
 
+    clock = ChunkClock(spec.chunk_steps * batch.num)
+
     def on_chunk(chunk, carry, view):
         chunk_times.append(time.perf_counter())
-        log_chunk(log, spec, batch, chunk, view)
+        rows = log_chunk(log, spec, batch, chunk, view)
+        throughput = clock.lap()
+        for writer in writers:
+            writer.write(chunk, rows, throughput)
+
+    def on_rewind(next_chunk):
+        log.rewind(next_chunk)
+        clock.rewind()
+        kept = read_curves_csv(log.path) if writers else []
+        for writer in writers:
+            writer.rewind(next_chunk, kept)
+
+    def timed_chunk_fn(carry):
+        clock.computed()
+        return chunk_fn(carry)
 
     start = time.perf_counter()
     result = run_chunks(
-        chunk_fn,
+        timed_chunk_fn,
         init_fn,
         total_chunks=spec.total_chunks,
         ckpt_dir=ckpt,
         config=checkpoint_config(spec, batch),
         observe=observe,
         on_chunk=on_chunk,
-        on_rewind=log.rewind,
+        on_rewind=on_rewind,
         progress=make_progress(spec, batch, progress),
         stop_when=lambda view: should_stop(spec, view),
         place=lambda carry: shard_learners(carry, batch.mesh),
         sharding=batch.sharding,
     )
+    # (After an error, wandb finishes its run at exit; TensorBoard's files
+    # are complete after every chunk.)
+    for writer in writers:
+        writer.close()
     return finish(
         spec,
         batch,
