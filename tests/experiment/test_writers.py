@@ -1,0 +1,208 @@
+"""Metric writers: what TensorBoard and W&B get is the CSV, once per point.
+
+A toy sweep runs with both writers (W&B offline); the event files are read
+back with TensorBoard's own ``EventAccumulator``, the W&B run file with
+:func:`~acerjax.experiment.wandb_writer.read_history`, and both compared with
+the CSV value for value (TensorBoard stores float32). A second run is
+SIGKILLed while the writers log a chunk and resumed by rerunning the command:
+no point twice, none lost.
+"""
+
+import csv
+import importlib.util
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("tensorboard")
+pytest.importorskip("wandb")
+from tensorboard.backend.event_processing.event_accumulator import (  # noqa: E402
+    EventAccumulator,
+)
+
+from acerjax.experiment import writers as writers_module  # noqa: E402
+from acerjax.experiment.tb_writer import EVENT_FILE, read_records  # noqa: E402
+from acerjax.experiment.wandb_writer import read_history  # noqa: E402
+from acerjax.experiment.writers import METRICS  # noqa: E402
+
+sys.path.insert(0, str(pathlib.Path(__file__).parent))
+import writer_sweep_run  # noqa: E402
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
+SCRIPT = pathlib.Path(writer_sweep_run.__file__)
+
+
+def _env():
+    env = dict(os.environ, JAX_PLATFORMS="cpu", WANDB_MODE="offline")
+    env.setdefault("ACERJAX_JAX_CACHE", str(REPO / ".jax_cache"))
+    return env
+
+
+def _run(out, *flags):
+    return subprocess.run(
+        [sys.executable, str(SCRIPT), "--out", str(out), *flags],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        cwd=REPO,
+        timeout=600,
+    )
+
+
+def _csv(out):
+    with open(out / "toy_curves.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _expected(rows):
+    """``{(run, metric): [(episode, value), ...]}`` from the CSV rows."""
+    want = {}
+    for r in rows:
+        run = f"{r['setting']}/seed{r['seed']}"
+        for m in METRICS:
+            value = float(r[m] == "True") if r[m] in ("True", "False") else r[m]
+            want.setdefault((run, m), []).append((int(r["episode"]), float(value)))
+    return want
+
+
+def _tensorboard(log_dir):
+    """``{(run, metric): [(step, value), ...]}`` as TensorBoard reads it."""
+    got = {}
+    for path in sorted(log_dir.rglob(EVENT_FILE)):
+        run = path.parent.relative_to(log_dir).as_posix()
+        events = EventAccumulator(str(path.parent))
+        events.Reload()
+        for tag in events.Tags()["scalars"]:
+            points = [(e.step, e.value) for e in events.Scalars(tag)]
+            got[(run, tag.split("/", 1)[1])] = points
+    return got
+
+
+def _wandb(out):
+    """The history rows of every W&B session of the run, and their steps."""
+    files = sorted((out / "wandb").glob("offline-run-*/run-*.wandb"))
+    assert files, "no offline W&B run"
+    rows = [row for f in files for row in read_history(f)]
+    return rows, [row["_step"] for row in rows]
+
+
+def _check_against_csv(out):
+    rows = _csv(out)
+    want = _expected(rows)
+    got = _tensorboard(out / "tb")
+    sweep = {k: v for k, v in got.items() if k[0] == "sweep"}
+    learners = {k: v for k, v in got.items() if k[0] != "sweep"}
+    assert learners.keys() == want.keys()
+    for key, points in want.items():
+        steps, values = zip(*points, strict=True)
+        assert [s for s, _ in learners[key]] == list(steps), key  # each once
+        # TensorBoard keeps float32: the CSV's value rounded to float32.
+        np.testing.assert_array_equal(
+            np.float32([v for _, v in learners[key]]), np.float32(values)
+        )
+    # The throughput of every chunk but the first computed one of a session.
+    chunks = sorted({int(r["chunk"]) for r in rows})
+    for tag in ("env_steps_per_second", "chunk_seconds"):
+        steps = [s for s, _ in sweep[("sweep", tag)]]
+        assert steps == sorted(set(steps)) and set(steps) <= set(chunks[1:])
+        assert all(v > 0 for _, v in sweep[("sweep", tag)])
+
+    history, steps = _wandb(out)
+    assert len(steps) == len(set(steps))  # no point logged twice
+    for (run, m), points in want.items():
+        x, y = f"{run}/episode", f"{run}/{m}"
+        logged = sorted((h[x], h[y]) for h in history if y in h)
+        assert logged == points, (run, m)  # float64 JSON: equal to the CSV text
+    return rows, sweep, history
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("writers")
+    proc = _run(out)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out
+
+
+def test_tensorboard_and_wandb_hold_the_csv(uninterrupted):
+    rows, sweep, history = _check_against_csv(uninterrupted)
+    chunks = sorted({int(r["chunk"]) for r in rows})
+    # One session: every chunk after the first (which compiles) has a
+    # throughput, in TensorBoard and in W&B.
+    assert [s for s, _ in sweep[("sweep", "chunk_seconds")]] == chunks[1:]
+    assert [h["sweep/chunk"] for h in history if "sweep/chunk" in h] == chunks[1:]
+
+
+def test_killed_while_writing_then_resumed_logs_each_point_once(
+    uninterrupted, tmp_path
+):
+    killed = _run(tmp_path, "--die-in-write", "2")
+    assert killed.returncode == -signal.SIGKILL, killed.stderr[-3000:]
+    # The kill left a torn record in an event file, and W&B holding chunk 2
+    # (which the resume replays).
+    files = list((tmp_path / "tb").rglob(EVENT_FILE))
+    intact = [sum(16 + len(r) for r in read_records(p)) for p in files]
+    assert any(p.stat().st_size > n for p, n in zip(files, intact, strict=True))
+    history, _ = _wandb(tmp_path)
+    assert 2 in [h["sweep/chunk"] for h in history if "sweep/chunk" in h]
+
+    resumed = _run(tmp_path)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "resumed_from=2" in resumed.stdout
+    rows, _, _ = _check_against_csv(tmp_path)
+    assert rows == _csv(uninterrupted)  # the run itself is the same
+    assert len(list((tmp_path / "wandb").glob("offline-run-*"))) == 2
+
+
+def _octopus_script():
+    path = REPO / "experiments" / "octopus.py"
+    spec = importlib.util.spec_from_file_location("octopus_script", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.SCRIPT
+
+
+def test_writer_flags_reach_the_sweep(tmp_path):
+    args, spec, out = _octopus_script().parse(
+        [
+            "--tensorboard",
+            str(tmp_path / "tb"),
+            "--wandb",
+            "proj",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    tb, wb = writers_module.make_writers(args, spec, out)
+    assert tb.log_dir == tmp_path / "tb"
+    assert (wb.project, wb.name, wb.out_dir) == ("proj", "octopus", tmp_path)
+    args, spec, out = _octopus_script().parse([])
+    assert writers_module.make_writers(args, spec, out) == []
+
+
+@pytest.mark.parametrize(
+    ("flag", "module"), [("--tensorboard", "tensorboardX"), ("--wandb", "wandb")]
+)
+def test_a_missing_extra_is_one_line_naming_it(flag, module, monkeypatch, capsys):
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util,
+        "find_spec",
+        lambda name, *a: None if name == module else real(name, *a),
+    )
+    with pytest.raises(SystemExit) as exit_:
+        _octopus_script().parse([flag, "x"])
+    assert exit_.value.code == 2
+    extra = flag.removeprefix("--")
+    (line,) = capsys.readouterr().err.splitlines()
+    assert f"{flag} needs the optional extra [{extra}]" in line
+    assert f"pip install 'acerjax[{extra}]'" in line
+    # The library raises the same words when the import itself fails.
+    monkeypatch.setitem(sys.modules, module, None)
+    with pytest.raises(ImportError, match=rf"acerjax\[{extra}\]"):
+        writers_module.require(extra)
