@@ -206,3 +206,42 @@ def test_a_missing_extra_is_one_line_naming_it(flag, module, monkeypatch, capsys
     monkeypatch.setitem(sys.modules, module, None)
     with pytest.raises(ImportError, match=rf"acerjax\[{extra}\]"):
         writers_module.require(extra)
+
+
+def test_the_core_install_needs_none_of_the_extras():
+    # As if tensorboardX, wandb and gymnasium were not installed: the library,
+    # the sweep and its CLI import; the writers and acerjax.gym name their extra.
+    code = """
+import sys
+class NotInstalled:
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ("tensorboardX", "tensorboard", "wandb", "gymnasium"):
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+sys.meta_path.insert(0, NotInstalled())
+import acerjax
+import acerjax.experiment.cli
+import acerjax.experiment.sweep
+from acerjax.experiment.tb_writer import TensorBoardWriter
+from acerjax.experiment.wandb_writer import WandbWriter
+for make, extra in (
+    (lambda: TensorBoardWriter("tb"), "tensorboard"),
+    (lambda: WandbWriter("p", out_dir="o", name="n"), "wandb"),
+    (lambda: __import__("acerjax.gym"), "gymnasium"),
+):
+    try:
+        make()
+    except ImportError as err:
+        assert f"pip install 'acerjax[{extra}]'" in str(err), err
+    else:
+        raise AssertionError(extra)
+print("ok")
+"""
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        env=dict(_env(), PYTHONPATH=str(REPO)),
+        cwd=REPO,
+        timeout=300,
+    )
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr[-3000:]
