@@ -1,7 +1,7 @@
 """Steps per second of the octopus arm in Gymnasium: one env vs the jitted batch.
 
     python experiments/bench_gym.py --steps 400 --num-envs 1 16 128 \
-        --out docs/results/bench_gym.json
+        --out docs/results/gym_cpu/bench_gym.json
 
 The single-environment wrapper (``gymnasium.make``, NumPy in and out, one
 jitted call per step) against ``gymnasium.make_vec(...,

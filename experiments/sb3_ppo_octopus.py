@@ -1,7 +1,7 @@
 """Stable-Baselines3 PPO on the octopus arm through ``acerjax.gym`` (a short run).
 
     python experiments/sb3_ppo_octopus.py --timesteps 4096 \
-        --out docs/results/sb3_ppo_octopus.json
+        --out docs/results/gym_cpu/sb3_ppo_octopus.json
 
 An off-the-shelf agent of another library on ``acerjax/OctopusArm-v0``: SB3's
 own environment check, then PPO (its defaults but ``n_steps=512``) for

@@ -28,6 +28,7 @@ from acerjax.experiment.writers import METRICS, require
 
 EVENT_FILE = "events.out.tfevents.acerjax"  # TensorBoard reads *tfevents*
 SWEEP_RUN = "sweep"
+OWNER_FILE = "acerjax_sweep.txt"
 
 
 def run_name(setting: str, seed: int | str) -> str:
@@ -38,19 +39,32 @@ def run_name(setting: str, seed: int | str) -> str:
 class TensorBoardWriter:
     """Writes a sweep's rows as TensorBoard scalars under ``log_dir``.
 
+    Args:
+      log_dir: the folder of this sweep's runs (one sweep per folder).
+      owner: names the sweep that owns ``log_dir`` (e.g. its CSV's path),
+        kept in ``log_dir/OWNER_FILE``: a rewind refuses a folder another
+        sweep owns rather than cut that sweep's runs.
+
     Raises:
       ImportError: tensorboardX is missing (naming the ``[tensorboard]`` extra).
     """
 
-    def __init__(self, log_dir: str | os.PathLike):
+    def __init__(self, log_dir: str | os.PathLike, *, owner: str | None = None):
         require("tensorboard")
         from tensorboardX.proto import event_pb2, summary_pb2
 
         self._event_pb2, self._summary_pb2 = event_pb2, summary_pb2
         self.log_dir = pathlib.Path(log_dir)
+        self.owner = owner
 
     def rewind(self, next_chunk: int, kept: Sequence[Mapping[str, Any]]) -> None:
-        """Drops every point of chunks >= ``next_chunk`` from the event files."""
+        """Drops every point of chunks >= ``next_chunk`` from the event files.
+
+        Raises:
+          ValueError: ``log_dir`` belongs to another sweep (another ``owner``).
+        """
+        if self.owner is not None:
+            self._claim()
         cut = {SWEEP_RUN: int(next_chunk)}  # run -> first step to drop
         for r in kept:
             run = run_name(r["setting"], r["seed"])
@@ -86,6 +100,16 @@ class TensorBoardWriter:
 
     def close(self) -> None:
         """Nothing stays open between chunks."""
+
+    def _claim(self) -> None:
+        path = self.log_dir / OWNER_FILE
+        if path.exists() and (found := path.read_text().strip()) != self.owner:
+            raise ValueError(
+                f"{self.log_dir} holds the TensorBoard runs of {found}; give "
+                f"{self.owner} a folder of its own"
+            )
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        path.write_text(self.owner + "\n")
 
     def _event(self, wall_time: float, step: int, values: Mapping[str, float]):
         summary = self._summary_pb2.Summary(

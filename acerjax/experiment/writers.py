@@ -122,7 +122,9 @@ def make_writers(args: argparse.Namespace, spec, out: pathlib.Path) -> list:
     if getattr(args, "tensorboard", None):
         from acerjax.experiment.tb_writer import TensorBoardWriter
 
-        writers.append(TensorBoardWriter(args.tensorboard))
+        # The sweep is known by its CSV: one folder of runs per CSV.
+        owner = str((out / f"{spec.name}_curves.csv").resolve())
+        writers.append(TensorBoardWriter(args.tensorboard, owner=owner))
     if getattr(args, "wandb", None):
         import jax
 

@@ -245,3 +245,61 @@ print("ok")
         timeout=300,
     )
     assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr[-3000:]
+
+
+def _row(setting, seed, episode, value):
+    return {
+        "setting": setting,
+        "seed": seed,
+        "episode": episode,
+        "return": value,
+        "length": 10 + episode,
+        "reward_per_step": value / (10 + episode),
+        "success": episode % 2 == 1,
+        "actor_step_size": 0.5,
+        "critic_step_size": 0.25,
+    }
+
+
+def test_tensorboard_rewind_keeps_the_chunks_before(tmp_path):
+    from acerjax.experiment.tb_writer import TensorBoardWriter
+
+    tb = TensorBoardWriter(tmp_path, owner="sweep A")
+    chunks = [
+        [_row("fp", 0, 0, 1.0), _row("fp", 1, 0, 2.0)],
+        [_row("fp", 0, 1, 3.0)],
+        [_row("fp", 0, 2, 4.0), _row("fp", 1, 1, 5.0)],
+    ]
+    tb.rewind(0, [])
+    for c, rows in enumerate(chunks):
+        tb.write(c, rows, {"env_steps_per_second": 10.0 * c, "chunk_seconds": 1.0})
+    with open(tmp_path / "fp" / "seed1" / EVENT_FILE, "ab") as f:
+        f.write(b"\x07\x00")  # torn by a kill
+    # Resume from the checkpoint of chunk 1: chunks 0 is kept, 1 and 2 replayed.
+    kept = [{k: str(v) for k, v in r.items()} for r in chunks[0]]
+    TensorBoardWriter(tmp_path, owner="sweep A").rewind(1, kept)
+    got = _tensorboard(tmp_path)
+    assert got[("fp/seed0", "return")] == [(0, 1.0)]
+    assert got[("fp/seed1", "return")] == [(0, 2.0)]
+    assert got[("fp/seed1", "success")] == [(0, 0.0)]
+    assert got[("sweep", "env_steps_per_second")] == [(0, 0.0)]
+    with pytest.raises(ValueError, match="holds the TensorBoard runs of sweep A"):
+        TensorBoardWriter(tmp_path, owner="sweep B").rewind(0, [])
+
+
+def test_wandb_run_file_reader_follows_records_across_blocks(tmp_path, monkeypatch):
+    import wandb
+
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    run = wandb.init(project="acerjax-test", dir=str(tmp_path), id="blocks01")
+    # 40 kB strings: each record spans the 32 kB blocks of the file.
+    for step in range(4):
+        run.log({"text": f"{step}" * 40_000, "x": step / 3}, step=step)
+    run.finish()
+    (path,) = tmp_path.glob("wandb/offline-run-*-blocks01/run-blocks01.wandb")
+    assert path.stat().st_size > 3 * 32768
+    history = read_history(path)
+    assert [h["_step"] for h in history] == [0, 1, 2, 3]
+    assert [h["x"] for h in history] == [s / 3 for s in range(4)]
+    assert all(h["text"] == f"{h['_step']}" * 40_000 for h in history)
