@@ -55,6 +55,20 @@ def observation_space(env: Environment, dtype: np.dtype) -> gymnasium.spaces.Box
     return gymnasium.spaces.Box(-np.inf, np.inf, (env.observation_size,), dtype)
 
 
+def keyed(fn: Callable) -> Callable:
+    """``fn(key, *args)`` as ``(key, *args) -> (next key, *fn(split, *args))``.
+
+    The split of the stream happens inside the jitted call: one dispatch a
+    step.
+    """
+
+    def stepped(key, *args):
+        key, key_fn = jax.random.split(key)
+        return (key, *fn(key_fn, *args))
+
+    return stepped
+
+
 def scope(x64: bool):
     """The JAX precision an environment runs under (float64 only within it)."""
     return jax.enable_x64(True) if x64 else contextlib.nullcontext()
@@ -91,10 +105,10 @@ class JaxEnv(gymnasium.Env):
         self.env, self.x64, self._frame, self.render_mode = env, x64, frame, render_mode
         with scope(x64):
             self.params = env.default_params if params is None else params
-            self._reset = jax.jit(env.reset)
-            self._step = jax.jit(env.step)
+            self._reset = jax.jit(keyed(env.reset))
+            self._step = jax.jit(keyed(env.step))
             # The dtype the environment computes in: one reset's observation.
-            obs = jax.eval_shape(self._reset, jax.random.key(0), self.params)[0]
+            obs = jax.eval_shape(env.reset, jax.random.key(0), self.params)[0]
         self.observation_space = observation_space(env, obs.dtype)
         self.action_space = action_space(env, obs.dtype)
         self._action_dtype = action_dtype(self.action_space)
@@ -108,23 +122,22 @@ class JaxEnv(gymnasium.Env):
             if seed is None:
                 seed = int(self.np_random.integers(2**31))
             self._key = jax.random.key(seed)
-        self._key, key = jax.random.split(self._key)
         with scope(self.x64):
-            obs, self._state = self._reset(key, self.params)
+            self._key, obs, self._state = self._reset(self._key, self.params)
         return np.asarray(obs), {}
 
     def step(self, action):
         """One step; returns ``(obs, reward, terminated, truncated, info)``."""
         if self._state is None:
             raise gymnasium.error.ResetNeeded("call reset() before step()")
-        self._key, key = jax.random.split(self._key)
         with scope(self.x64):
             action = jnp.asarray(action, self._action_dtype)
-            obs, self._state, reward, terminated, truncated, info = self._step(
-                key, self._state, action, self.params
+            self._key, obs, self._state, *out = self._step(
+                self._key, self._state, action, self.params
             )
-        info = {k: np.asarray(v) for k, v in info.items()}
-        return np.asarray(obs), float(reward), bool(terminated), bool(truncated), info
+        # One transfer of everything the caller gets.
+        obs, reward, terminated, truncated, info = jax.device_get((obs, *out))
+        return obs, float(reward), bool(terminated), bool(truncated), info
 
     def render(self) -> np.ndarray | None:
         """The current state as an RGB image (``render_mode="rgb_array"``)."""

@@ -23,7 +23,13 @@ from gymnasium.vector.utils import batch_space
 
 from acerjax.envs.base import Environment
 from acerjax.envs.wrappers import AutoResetWrapper
-from acerjax.gym.env import action_dtype, action_space, observation_space, scope
+from acerjax.gym.env import (
+    action_dtype,
+    action_space,
+    keyed,
+    observation_space,
+    scope,
+)
 
 AXIS = "envs"
 
@@ -63,9 +69,9 @@ class JaxVectorEnv(gymnasium.vector.VectorEnv):
         wrapped = AutoResetWrapper(env, batch_axis=AXIS)
         with scope(x64):
             self.params = env.default_params if params is None else params
-            self._reset = jax.jit(jax.vmap(wrapped.reset, in_axes=(0, None)))
+            self._reset = jax.jit(jax.vmap(keyed(wrapped.reset), in_axes=(0, None)))
             self._step = jax.jit(
-                jax.vmap(wrapped.step, in_axes=(0, 0, 0, None), axis_name=AXIS)
+                jax.vmap(keyed(wrapped.step), in_axes=(0, 0, 0, None), axis_name=AXIS)
             )
             obs = jax.eval_shape(env.reset, jax.random.key(0), self.params)[0]
         self.single_observation_space = observation_space(env, obs.dtype)
@@ -83,20 +89,18 @@ class JaxVectorEnv(gymnasium.vector.VectorEnv):
                 seed = int(np.random.default_rng().integers(2**31))
             self._np_random, _ = gymnasium.utils.seeding.np_random(seed)
             self._keys = jax.random.split(jax.random.key(seed), self.num_envs)
-        keys = self._split()
         with scope(self.x64):
-            obs, self._state = self._reset(keys, self.params)
+            self._keys, obs, self._state = self._reset(self._keys, self.params)
         return np.asarray(obs), {}
 
     def step(self, actions):
         """Steps the batch: ``(obs, rewards, terminations, truncations, info)``."""
         if self._state is None:
             raise gymnasium.error.ResetNeeded("call reset() before step()")
-        keys = self._split()
         with scope(self.x64):
             actions = jnp.asarray(actions, self._action_dtype)
-            obs, self._state, reward, terminated, truncated, info = self._step(
-                keys, self._state, actions, self.params
+            self._keys, obs, self._state, reward, terminated, truncated, info = (
+                self._step(self._keys, self._state, actions, self.params)
             )
         obs, reward, terminated, truncated, info = jax.device_get(
             (obs, reward, terminated, truncated, info)
@@ -117,8 +121,3 @@ class JaxVectorEnv(gymnasium.vector.VectorEnv):
             self._frame(jax.tree.map(lambda x, i=i: x[i], states))
             for i in range(self.num_envs)
         )
-
-    def _split(self) -> jax.Array:
-        pairs = jax.vmap(jax.random.split)(self._keys)
-        self._keys = pairs[:, 0]
-        return pairs[:, 1]

@@ -3,10 +3,9 @@
 One environment (episodes cut after ``MAX_STEPS`` so that a test sees the
 time limit) is compiled once for the module. The reference is the JAX
 environment called directly, unjitted, with the key schedule the wrapper
-documents (acerjax/gym/env.py): equal to float rounding. The arm's float32
-physics (25 RK4 substeps a step) rounds differently jitted than eagerly, more
-so under ``vmap`` (a few 1e-5 after a few steps): ``TIGHT`` for one
-environment, ``CLOSE`` for the batch.
+documents (acerjax/gym/env.py): equal to float rounding (``TIGHT``). The
+vector version is checked against the jitted JAX environment, one copy at a
+time, under the auto-reset wrapper.
 """
 
 import os
@@ -27,8 +26,7 @@ from acerjax.envs.octopus import OctopusParams  # noqa: E402
 
 MAX_STEPS = 6
 PARAMS = OctopusParams(max_steps=MAX_STEPS)
-TIGHT = {"rtol": 1e-5, "atol": 1e-6}  # one env, jitted vs eager
-CLOSE = {"rtol": 2e-4, "atol": 2e-4}  # the batch: jit(vmap) vs eager
+TIGHT = {"rtol": 1e-5, "atol": 1e-6}
 REPO = pathlib.Path(__file__).resolve().parents[2]
 
 
@@ -114,30 +112,33 @@ def test_vector_env_steps_the_batch_as_auto_reset_jax_envs():
     assert envs.observation_space.shape == (n, 12)
     actions = np.random.default_rng(0).integers(0, 6, (steps, n))
     obs, _ = envs.reset(seed=seed)
-    # Sub-env i: its own stream, the JAX env under the auto-reset wrapper.
+    # Sub-env i: its own stream, the JAX env under the auto-reset wrapper,
+    # jitted one environment at a time (eagerly, the start poses' 100-step
+    # simulation would round apart from the jitted batch's).
     wrapped = AutoResetWrapper(OctopusArm(), batch_axis=None)
+    reset, step = jax.jit(wrapped.reset), jax.jit(wrapped.step)
     keys = list(jax.random.split(jax.random.key(seed), n))
     ref = []
     for i in range(n):
         keys[i], k = jax.random.split(keys[i])
-        ref.append(wrapped.reset(k, PARAMS))
-    np.testing.assert_allclose(obs, np.stack([o for o, _ in ref]), **CLOSE)
+        ref.append(reset(k, PARAMS))
+    np.testing.assert_allclose(obs, np.stack([o for o, _ in ref]), **TIGHT)
     ended = 0
     for t in range(steps):
         obs, reward, terminated, truncated, info = envs.step(actions[t])
         for i in range(n):
             keys[i], k = jax.random.split(keys[i])
-            r_obs, r_state, r_rew, r_term, r_trunc, r_info = wrapped.step(
+            r_obs, r_state, r_rew, r_term, r_trunc, r_info = step(
                 k, ref[i][1], actions[t, i], PARAMS
             )
             ref[i] = (r_obs, r_state)
-            np.testing.assert_allclose(obs[i], r_obs, **CLOSE)
-            assert reward[i] == pytest.approx(float(r_rew), rel=2e-4, abs=2e-4)
+            np.testing.assert_allclose(obs[i], r_obs, **TIGHT)
+            assert reward[i] == pytest.approx(float(r_rew), rel=1e-5, abs=1e-6)
             assert (terminated[i], truncated[i]) == (bool(r_term), bool(r_trunc))
             if r_term or r_trunc:
                 assert info["_final_obs"][i]
                 np.testing.assert_allclose(
-                    info["final_obs"][i], r_info["next_obs"], **CLOSE
+                    info["final_obs"][i], r_info["next_obs"], **TIGHT
                 )
                 ended += 1
     assert ended >= n  # every sub-env went through its time limit once
