@@ -512,7 +512,7 @@ def run_sweep(
         ``jax.devices()``, of every process).
       writers: metric writers that get each chunk's CSV rows and throughput
         too, rewound with the CSV on resume (:mod:`acerjax.experiment.writers`);
-        closed when the run ends.
+        closed when the run ends. One process only.
 
     Returns:
       A :class:`SweepResult`.
@@ -522,6 +522,8 @@ def run_sweep(
     ckpt = pathlib.Path(ckpt_dir) if ckpt_dir else out / "checkpoints" / spec.name
     if not resume and ckpt.exists() and any(ckpt.iterdir()):
         raise FileExistsError(f"{ckpt} holds checkpoints; pass resume=True")
+    if writers and jax.process_count() > 1:
+        raise ValueError("metric writers log a sweep of one process only")
     batch = build_batch(spec, devices)
     init_fn, chunk_fn, observe = compile_programs(spec, batch)
     log = open_log(spec, out)

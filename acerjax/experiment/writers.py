@@ -115,23 +115,25 @@ def make_writers(args: argparse.Namespace, spec, out: pathlib.Path) -> list:
     """The writers the flags ask for (``spec``: the sweep's ``SweepSpec``).
 
     Raises:
-      ValueError: ``--wandb`` in a run of several processes (each sees only
-        its own learners' rows; one W&B run needs them all).
+      ValueError: a writer flag in a run of several processes (each sees only
+        its own learners' rows, and rewinding the shared folders would cut
+        the other processes' runs).
     """
+    import jax
+
+    wanted = [f for f in ("tensorboard", "wandb") if getattr(args, f, None)]
+    if wanted and jax.process_count() > 1:
+        raise ValueError(f"--{wanted[0]} logs a sweep of one process only")
     writers = []
-    if getattr(args, "tensorboard", None):
+    if "tensorboard" in wanted:
         from acerjax.experiment.tb_writer import TensorBoardWriter
 
         # The sweep is known by its CSV: one folder of runs per CSV.
         owner = str((out / f"{spec.name}_curves.csv").resolve())
         writers.append(TensorBoardWriter(args.tensorboard, owner=owner))
-    if getattr(args, "wandb", None):
-        import jax
-
+    if "wandb" in wanted:
         from acerjax.experiment.wandb_writer import WandbWriter
 
-        if jax.process_count() > 1:
-            raise ValueError("--wandb logs a sweep of one process only")
         config = {
             "env": type(spec.config.env).__name__,
             "constants": list(spec.constants),

@@ -121,3 +121,8 @@ class JaxVectorEnv(gymnasium.vector.VectorEnv):
             self._frame(jax.tree.map(lambda x, i=i: x[i], states))
             for i in range(self.num_envs)
         )
+
+    @property
+    def state(self) -> Any:
+        """The batch's state: the auto-reset wrapper's, ``[num_envs]`` leaves."""
+        return self._state

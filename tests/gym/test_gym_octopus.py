@@ -4,8 +4,8 @@ One environment (episodes cut after ``MAX_STEPS`` so that a test sees the
 time limit) is compiled once for the module. The reference is the JAX
 environment called directly, unjitted, with the key schedule the wrapper
 documents (acerjax/gym/env.py): equal to float rounding (``TIGHT``). The
-vector version is checked against the jitted JAX environment, one copy at a
-time, under the auto-reset wrapper.
+vector version is checked step by step against the jitted JAX environment,
+one copy at a time, under the auto-reset wrapper (``BATCH``).
 """
 
 import os
@@ -27,6 +27,7 @@ from acerjax.envs.octopus import OctopusParams  # noqa: E402
 MAX_STEPS = 6
 PARAMS = OctopusParams(max_steps=MAX_STEPS)
 TIGHT = {"rtol": 1e-5, "atol": 1e-6}
+BATCH = {"rtol": 1e-4, "atol": 1e-5}  # one vmapped float32 step
 REPO = pathlib.Path(__file__).resolve().parents[2]
 
 
@@ -113,32 +114,33 @@ def test_vector_env_steps_the_batch_as_auto_reset_jax_envs():
     actions = np.random.default_rng(0).integers(0, 6, (steps, n))
     obs, _ = envs.reset(seed=seed)
     # Sub-env i: its own stream, the JAX env under the auto-reset wrapper,
-    # jitted one environment at a time (eagerly, the start poses' 100-step
-    # simulation would round apart from the jitted batch's).
+    # jitted one environment at a time. Each step of the batch is compared
+    # with the reference's step from the batch's state before it: the arm
+    # amplifies rounding (a vmapped step rounds a few 1e-5 apart; steps later
+    # that is 1e-2), so trajectories are compared transition by transition.
     wrapped = AutoResetWrapper(OctopusArm(), batch_axis=None)
     reset, step = jax.jit(wrapped.reset), jax.jit(wrapped.step)
     keys = list(jax.random.split(jax.random.key(seed), n))
-    ref = []
     for i in range(n):
         keys[i], k = jax.random.split(keys[i])
-        ref.append(reset(k, PARAMS))
-    np.testing.assert_allclose(obs, np.stack([o for o, _ in ref]), **TIGHT)
+        np.testing.assert_allclose(obs[i], reset(k, PARAMS)[0], **TIGHT)
     ended = 0
     for t in range(steps):
+        before = envs.unwrapped.state
         obs, reward, terminated, truncated, info = envs.step(actions[t])
         for i in range(n):
             keys[i], k = jax.random.split(keys[i])
-            r_obs, r_state, r_rew, r_term, r_trunc, r_info = step(
-                k, ref[i][1], actions[t, i], PARAMS
+            state_i = jax.tree.map(lambda x, i=i: x[i], before)
+            r_obs, _, r_rew, r_term, r_trunc, r_info = step(
+                k, state_i, actions[t, i], PARAMS
             )
-            ref[i] = (r_obs, r_state)
-            np.testing.assert_allclose(obs[i], r_obs, **TIGHT)
-            assert reward[i] == pytest.approx(float(r_rew), rel=1e-5, abs=1e-6)
+            np.testing.assert_allclose(obs[i], r_obs, **BATCH)
+            assert reward[i] == pytest.approx(float(r_rew), rel=1e-4, abs=1e-5)
             assert (terminated[i], truncated[i]) == (bool(r_term), bool(r_trunc))
             if r_term or r_trunc:
                 assert info["_final_obs"][i]
                 np.testing.assert_allclose(
-                    info["final_obs"][i], r_info["next_obs"], **TIGHT
+                    info["final_obs"][i], r_info["next_obs"], **BATCH
                 )
                 ended += 1
     assert ended >= n  # every sub-env went through its time limit once
