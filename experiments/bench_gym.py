@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import platform
 import time
@@ -59,6 +60,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--device-label", default=None, help="e.g. '2-core CPU'")
     p.add_argument("--out", type=pathlib.Path, default=None)
     args = p.parse_args(argv)
+    load_start = os.getloadavg()[0]
     rows = [
         {"wrapper": "single", "num_envs": 1, "steps_per_s": bench_single(args.steps)}
     ]
@@ -77,6 +79,8 @@ def main(argv: list[str] | None = None) -> dict:
         "jax": jax.__version__,
         "python": platform.python_version(),
         "date": time.strftime("%Y-%m-%d", time.gmtime()),
+        # How busy the shared machine was (1-min load average, start and end).
+        "load_average_1min": [round(load_start, 2), round(os.getloadavg()[0], 2)],
         "rows": [r | {"steps_per_s": round(r["steps_per_s"], 1)} for r in rows],
     }
     for r in result["rows"]:
