@@ -159,12 +159,16 @@ def test_killed_while_writing_then_resumed_logs_each_point_once(
     assert len(list((tmp_path / "wandb").glob("offline-run-*"))) == 2
 
 
-def _octopus_script():
-    path = REPO / "experiments" / "octopus.py"
-    spec = importlib.util.spec_from_file_location("octopus_script", path)
+def _script(name):
+    path = REPO / "experiments" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"{name}_script", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module.SCRIPT
+
+
+def _octopus_script():
+    return _script("octopus")
 
 
 def test_writer_flags_reach_the_sweep(tmp_path):
@@ -183,6 +187,11 @@ def test_writer_flags_reach_the_sweep(tmp_path):
     assert (wb.project, wb.name, wb.out_dir) == ("proj", "octopus", tmp_path)
     args, spec, out = _octopus_script().parse([])
     assert writers_module.make_writers(args, spec, out) == []
+    # The other sweep script has the same flags (the shared SweepScript).
+    args = (
+        _script("cheetah").parser().parse_args(["--tensorboard", "d", "--wandb", "p"])
+    )
+    assert (args.tensorboard, args.wandb) == ("d", "p")
 
 
 @pytest.mark.parametrize(
