@@ -27,6 +27,7 @@ def _block(kind: str) -> str:
     return block
 
 
+@pytest.mark.slow
 def test_the_documented_sweep_logs_to_both_and_reads_back(
     tmp_path, monkeypatch, capsys
 ):

@@ -138,6 +138,7 @@ def test_tensorboard_and_wandb_hold_the_csv(uninterrupted):
     assert [h["sweep/chunk"] for h in history if "sweep/chunk" in h] == chunks[1:]
 
 
+@pytest.mark.slow
 def test_killed_while_writing_then_resumed_logs_each_point_once(
     uninterrupted, tmp_path
 ):
