@@ -13,6 +13,7 @@ and a torn record. Rerunning without the flag resumes.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import pathlib
 import signal
@@ -39,7 +40,13 @@ PROJECT = "acerjax-test"
 
 
 def toy_spec() -> SweepSpec:
-    """2 settings × 2 seeds, 4 episodes each: four chunks of 100 steps."""
+    """2 settings × 2 seeds, 4 episodes each: four chunks of 100 steps.
+
+    Every chunk is checkpointed (where the sweep has a wall-clock cadence, it
+    is set to 0), so the kill in chunk ``N`` falls after checkpoint ``N``.
+    """
+    fields = {f.name for f in dataclasses.fields(SweepSpec)}
+    cadence = {"checkpoint_every_s": 0.0} if "checkpoint_every_s" in fields else {}
     return SweepSpec(
         name="toy",
         config=toy_config(True, comp_steps=2, max_episodes=40),
@@ -48,6 +55,7 @@ def toy_spec() -> SweepSpec:
         episodes=4,
         env_steps=3000,
         chunk_steps=100,
+        **cadence,
     )
 
 
