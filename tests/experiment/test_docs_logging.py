@@ -35,12 +35,10 @@ def test_the_documented_sweep_logs_to_both_and_reads_back(
     words = shlex.split(command)
     assert words[0] == "WANDB_MODE=offline" and words[1] == "python"
     script = REPO / words[2]  # experiments/octopus.py, run from the scratch folder
-    env = dict(
-        os.environ,
-        WANDB_MODE="offline",
-        JAX_PLATFORMS="cpu",
-        PYTHONPATH=str(REPO),
-    )
+    # No WANDB_* of this process: an in-process wandb.init (another test)
+    # leaves its service's address there, which the sweep would join.
+    env = {k: v for k, v in os.environ.items() if not k.startswith("WANDB_")}
+    env.update(WANDB_MODE="offline", JAX_PLATFORMS="cpu", PYTHONPATH=str(REPO))
     env.setdefault("ACERJAX_JAX_CACHE", str(REPO / ".jax_cache"))
     proc = subprocess.run(
         [sys.executable, str(script), *words[3:]],

@@ -38,7 +38,10 @@ SCRIPT = pathlib.Path(writer_sweep_run.__file__)
 
 
 def _env():
-    env = dict(os.environ, JAX_PLATFORMS="cpu", WANDB_MODE="offline")
+    # No WANDB_* of this process: an in-process wandb.init leaves its
+    # service's address there, which a child would join instead of its own.
+    env = {k: v for k, v in os.environ.items() if not k.startswith("WANDB_")}
+    env.update(JAX_PLATFORMS="cpu", WANDB_MODE="offline")
     env.setdefault("ACERJAX_JAX_CACHE", str(REPO / ".jax_cache"))
     return env
 
@@ -302,11 +305,17 @@ def test_wandb_run_file_reader_follows_records_across_blocks(tmp_path, monkeypat
 
     monkeypatch.setenv("WANDB_MODE", "offline")
     monkeypatch.setenv("WANDB_SILENT", "true")
+    # wandb.init exports its service's address; monkeypatch restores this
+    # process's environment without it once the test ends.
+    monkeypatch.delenv("WANDB_SERVICE", raising=False)
+    monkeypatch.setenv("WANDB_SERVICE", "")
+    monkeypatch.delenv("WANDB_SERVICE")
     run = wandb.init(project="acerjax-test", dir=str(tmp_path), id="blocks01")
     # 40 kB strings: each record spans the 32 kB blocks of the file.
     for step in range(4):
         run.log({"text": f"{step}" * 40_000, "x": step / 3}, step=step)
     run.finish()
+    wandb.teardown()  # stops the service this process started
     (path,) = tmp_path.glob("wandb/offline-run-*-blocks01/run-blocks01.wandb")
     assert path.stat().st_size > 3 * 32768
     history = read_history(path)
