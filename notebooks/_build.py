@@ -734,7 +734,8 @@ diverged = diverged_settings(results / "octopus_summary.json")
 stats = stage_stats(octopus_rows, equal_stages(240, 4))
 for c in compare_to_constants(stats, diverged=diverged):
     print(f"fixed point vs {c.constant:12s} episodes {c.start:3d}-{c.stop - 1:3d}: "
-          f"{c.verdict:8s} (Δ return {c.advantage:7.1f}, z {c.z:5.1f})")
+          f"{c.verdict:8s} (Δ return {c.advantage:7.1f}, "
+          f"Welch p {c.p:.3f}, {c.runs} / {c.runs_constant} seeds)")
 octopus = learning_curves(octopus_rows, smooth=10)
 paths = plot_sweep(octopus, "octopus_paper_figures", prefix="octopus",
                    diverged=diverged)

@@ -12,9 +12,12 @@ check those claims:
   the success ratio and the mean duration, each first averaged over the
   stage's episodes *per run* and then over runs, with the standard error
   across runs (runs are the independent samples, episodes of one run are not);
-* per stage and constant: the fixed point's advantage in mean return and its
-  size in standard errors, ``z = Δ / √(se_fp² + se_c²)``, and a verdict —
-  ``"better"`` (z > 2), ``"worse"`` (z < −2) or ``"tie"`` (|z| ≤ 2);
+* per stage and constant: the fixed point's advantage in mean return with a
+  95 % confidence interval, and Welch's t-test on the per-run means (valid at
+  small n, unlike a z-test: its t distribution has Welch–Satterthwaite
+  degrees of freedom) — ``"better"`` or ``"worse"`` when p < 0.05, else
+  ``"tie"``; with fewer than :data:`MIN_SEEDS` runs in either setting the
+  verdict is ``"too few seeds to call"``;
 * the fixed point's geometric-mean step-sizes (eq. 21) per stage.
 
 A run that produced no episode in a stage (frozen by fault isolation) is
@@ -31,10 +34,19 @@ import pathlib
 from collections.abc import Collection, Iterable, Mapping, Sequence
 
 import numpy as np
+from scipy import stats as sps
 
 from acerjax.analysis.curves import geometric_mean
 
 FIXED_POINT = "fixed_point"
+
+# Below this many runs a setting in a stage, no verdict is given: Welch's t
+# with 2–4 runs a side has 1–6 degrees of freedom, an interval too wide (and
+# a normality assumption too untestable) to call a difference.
+MIN_SEEDS = 5
+# Two-sided level of the test and of the interval.
+ALPHA = 0.05
+TOO_FEW = "too few seeds to call"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,19 +89,59 @@ class Comparison:
     Attributes:
       constant: the constant setting's name.
       start, stop: the stage.
+      runs, runs_constant: the runs (seeds) of the fixed point and of the
+        constant in the stage.
       advantage: fixed point minus constant, mean return.
-      z: ``advantage / √(se_fp² + se_c²)`` (±inf if both errors are 0).
-      verdict: ``"better"``, ``"tie"`` or ``"worse"`` (|z| ≤ 2 is a tie);
-        ``"no runs"`` if the constant has no run in the stage; ``"diverged"``
-        if every run of the constant was frozen (see ``compare_to_constants``).
+      ci_low, ci_high: its 95 % confidence interval (Welch).
+      t, df, p: Welch's t statistic on the per-run means, its degrees of
+        freedom and the two-sided p-value (NaN below 2 runs a side).
+      verdict: ``"better"`` / ``"worse"`` (p < 0.05), ``"tie"`` (no
+        difference found), ``"too few seeds to call"`` (fewer than
+        :data:`MIN_SEEDS` runs in either setting), ``"no runs"`` (the
+        constant has no run in the stage) or ``"diverged"`` (every run of the
+        constant was frozen, see ``compare_to_constants``).
     """
 
     constant: str
     start: int
     stop: int
+    runs: int
+    runs_constant: int
     advantage: float
-    z: float
+    ci_low: float
+    ci_high: float
+    t: float
+    df: float
+    p: float
     verdict: str
+
+
+def welch(
+    mean_a: float, se_a: float, n_a: int, mean_b: float, se_b: float, n_b: int
+) -> tuple[float, float, float, float]:
+    """Welch's t-test of ``mean_a − mean_b`` from the two means and their errors.
+
+    ``se`` is the standard error of a mean (std with ddof 1 over √n).
+
+    Returns:
+      ``(t, df, p, half_width)``: the statistic, the Welch–Satterthwaite
+      degrees of freedom, the two-sided p-value and the half-width of the
+      ``1 − ALPHA`` confidence interval of the difference. Two samples
+      without spread give ``t = ±inf, p = 0`` if their means differ, else
+      ``t = 0, p = 1``; fewer than 2 runs a side give NaNs.
+    """
+    nan = math.nan
+    if n_a < 2 or n_b < 2:
+        return nan, nan, nan, nan
+    diff = mean_a - mean_b
+    se = math.hypot(se_a, se_b)
+    if se == 0:
+        t = math.copysign(math.inf, diff) if diff else 0.0
+        return t, float(n_a + n_b - 2), 0.0 if diff else 1.0, 0.0
+    df = se**4 / (se_a**4 / (n_a - 1) + se_b**4 / (n_b - 1))
+    t = diff / se
+    p = float(2 * sps.t.sf(abs(t), df))
+    return t, df, p, float(sps.t.ppf(1 - ALPHA / 2, df) * se)
 
 
 def _number(value: object) -> float:
@@ -172,8 +224,13 @@ def compare_to_constants(
     *,
     reference: str = FIXED_POINT,
     diverged: Collection[str] = (),
+    min_seeds: int = MIN_SEEDS,
 ) -> list[Comparison]:
     """The reference setting against every other setting, stage by stage.
+
+    Welch's t-test on the per-run mean returns of the stage (:func:`welch`);
+    below ``min_seeds`` runs in either setting the verdict is
+    ``"too few seeds to call"`` (the statistics are still given).
 
     Settings in ``diverged`` (every run frozen by fault isolation) get the
     verdict ``"diverged"``: the few episodes they finished before freezing
@@ -185,19 +242,41 @@ def compare_to_constants(
         if s.setting == reference or (s.start, s.stop) not in ref:
             continue
         r = ref[(s.start, s.stop)]
-        if s.setting in diverged:
+        if s.setting in diverged or s.runs == 0:
+            verdict = "diverged" if s.setting in diverged else "no runs"
             nan = math.nan
-            out.append(Comparison(s.setting, s.start, s.stop, nan, nan, "diverged"))
-            continue
-        if s.runs == 0:
-            nan = math.nan
-            out.append(Comparison(s.setting, s.start, s.stop, nan, nan, "no runs"))
+            out.append(
+                Comparison(
+                    s.setting, s.start, s.stop, r.runs, s.runs, *[nan] * 6, verdict
+                )
+            )
             continue
         advantage = r.return_mean - s.return_mean
-        se = math.hypot(r.return_se, s.return_se)
-        z = advantage / se if se > 0 else math.copysign(math.inf, advantage)
-        verdict = "better" if z > 2 else "worse" if z < -2 else "tie"
-        out.append(Comparison(s.setting, s.start, s.stop, advantage, z, verdict))
+        t, df, p, half = welch(
+            r.return_mean, r.return_se, r.runs, s.return_mean, s.return_se, s.runs
+        )
+        if min(r.runs, s.runs) < max(min_seeds, 2):  # no test below 2
+            verdict = TOO_FEW
+        elif p < ALPHA:
+            verdict = "better" if advantage > 0 else "worse"
+        else:
+            verdict = "tie"
+        out.append(
+            Comparison(
+                s.setting,
+                s.start,
+                s.stop,
+                r.runs,
+                s.runs,
+                advantage,
+                advantage - half,
+                advantage + half,
+                t,
+                df,
+                p,
+                verdict,
+            )
+        )
     return out
 
 
@@ -224,6 +303,10 @@ def diverged_settings(summary_path: str | pathlib.Path) -> list[str]:
 
 def _fmt(x: float, spec: str = ".1f") -> str:
     return "—" if not math.isfinite(x) else format(x, spec)
+
+
+def _p(p: float) -> str:
+    return "—" if not math.isfinite(p) else "< 0.001" if p < 0.001 else f"{p:.3f}"
 
 
 def markdown_tables(
@@ -253,22 +336,40 @@ def markdown_tables(
 
 
 def verdict_table(
-    stats: Sequence[StageStats], *, diverged: Collection[str] = ()
+    stats: Sequence[StageStats],
+    *,
+    diverged: Collection[str] = (),
+    min_seeds: int = MIN_SEEDS,
 ) -> str:
     """Markdown: the fixed point against each constant, stage by stage.
 
-    One row per constant and stage: the fixed point's advantage in mean
-    return, its size in standard errors ``z`` and the verdict (see
-    :func:`compare_to_constants`).
+    One row per constant and stage: the runs of each side, the fixed point's
+    advantage in mean return with its 95 % interval, Welch's t (degrees of
+    freedom), p and the verdict (see :func:`compare_to_constants`).
     """
-    lines = ["| fixed point vs | episodes | Δ return | z | verdict |"]
-    lines.append("|---|---|---:|---:|---|")
-    for c in compare_to_constants(stats, diverged=diverged):
+    lines = [
+        "| fixed point vs | episodes | seeds (fp / c) | Δ return [95 % CI] "
+        "| t (df) | p | verdict |",
+        "|---|---|---:|---:|---:|---:|---|",
+    ]
+    for c in compare_to_constants(stats, diverged=diverged, min_seeds=min_seeds):
+        ci = f"[{_fmt(c.ci_low)}, {_fmt(c.ci_high)}]" if math.isfinite(c.ci_low) else ""
+        t = f"{_fmt(c.t, '.1f')} ({_fmt(c.df, '.1f')})" if math.isfinite(c.df) else "—"
         lines.append(
-            f"| {c.constant} | {c.start}–{c.stop - 1} | {_fmt(c.advantage)} "
-            f"| {_fmt(c.z, '.1f')} | {c.verdict} |"
+            f"| {c.constant} | {c.start}–{c.stop - 1} | {c.runs} / {c.runs_constant} "
+            f"| {' '.join(filter(None, (_fmt(c.advantage), ci)))} | {t} "
+            f"| {_p(c.p)} | {c.verdict} |"
         )
     return "\n".join(lines)
+
+
+def verdict_note(min_seeds: int = MIN_SEEDS) -> str:
+    """One line on how to read :func:`verdict_table`."""
+    return (
+        f"Welch's t on per-seed mean returns, two-sided, p < {ALPHA}: better or "
+        f"worse, else tie; fewer than {min_seeds} seeds a setting: too few "
+        "seeds to call"
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -293,6 +394,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     diverged = diverged_settings(args.summary) if args.summary else []
     stats = stage_stats(rows, equal_stages(episodes, args.stages))
     print(markdown_tables(stats, diverged=diverged))
+    print(f"\n{verdict_note()}.")
     for name in diverged:
         print(f"\n{name}: every run diverged (frozen by fault isolation).")
 

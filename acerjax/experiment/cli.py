@@ -213,6 +213,7 @@ def sweep_report(result, *, wall_seconds: float, stages: int = 4) -> str:
         diverged_settings,
         equal_stages,
         stage_stats,
+        verdict_note,
         verdict_table,
     )
     from acerjax.analysis.curves import read_curves_csv
@@ -228,7 +229,7 @@ def sweep_report(result, *, wall_seconds: float, stages: int = 4) -> str:
         episodes = 1 + max(int(r["episode"]) for r in rows)
         stats = stage_stats(rows, equal_stages(episodes, stages))
         diverged = diverged_settings(result.summary_path)
-        lines += ["", "fixed point vs each constant (return; z > 2: better):"]
+        lines += ["", f"fixed point vs each constant ({verdict_note()}):"]
         lines += [verdict_table(stats, diverged=diverged)]
     resumed = (
         f", resumed after chunk {result.resumed_from}"

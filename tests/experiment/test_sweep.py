@@ -105,7 +105,9 @@ def test_the_user_is_told_where_results_went_and_what_they_say(full_run):
     assert f"figures: {out / 'figures'} (6 PNG files)" in report
     table = [ln for ln in report.splitlines() if ln.startswith("| const_1e-02 |")]
     assert len(table) == 4  # one verdict per stage of the 4 episodes
-    assert all(ln.split("|")[5].strip() in ("better", "tie", "worse") for ln in table)
+    # 2 seeds a setting: below the minimum, each stage says so, seeds shown.
+    assert all(ln.split("|")[3].strip() == "2 / 2" for ln in table)
+    assert all(ln.split("|")[7].strip() == "too few seeds to call" for ln in table)
     assert report.splitlines()[-1].startswith("wall time 75 s (")
 
 
