@@ -85,5 +85,9 @@ def hparam_grid(
         )
     if not settings:
         raise ValueError("constant_step_sizes is empty and include_fixed_point=False")
-    settings = [s for s in settings for _ in range(num_seeds)]
-    return stack_hparams(settings), [setting_name(s) for s in settings]
+    # Stacked per setting, then repeated: stacking one copy per learner costs
+    # a dispatch per leaf and learner (minutes at 10⁴ seeds).
+    stacked = jax.tree.map(
+        lambda x: jnp.repeat(x, num_seeds, axis=0), stack_hparams(settings)
+    )
+    return stacked, [setting_name(s) for s in settings for _ in range(num_seeds)]

@@ -177,6 +177,7 @@ class SweepScript:
           The :class:`~acerjax.experiment.sweep.SweepResult`.
         """
         from acerjax.experiment.checkpoint import CheckpointError
+        from acerjax.experiment.memory import SweepTooLarge
         from acerjax.experiment.sharding import is_primary
         from acerjax.experiment.sweep import run_sweep  # keeps --help fast
 
@@ -191,7 +192,7 @@ class SweepScript:
                 progress=False if args.no_progress else args.progress or None,
                 smooth=self.smooth,
             )
-        except (CheckpointError, FileExistsError) as e:
+        except (CheckpointError, FileExistsError, SweepTooLarge) as e:
             # E.g. the same --out with other flags: the checkpoint names the
             # differing fields; a traceback would add nothing.
             p = self.parser()

@@ -11,7 +11,8 @@ processes, each logs its own learners to ``{name}_curves.p{k}.csv``, merged
 at the end); rerunning the same command resumes. The run ends when every
 learner has finished ``episodes`` episodes, or after ``env_steps`` steps.
 
-:func:`run_sweep` is named steps: :func:`build_batch`,
+:func:`run_sweep` is named steps: :func:`build_batch`, :func:`announce`
+(refuses a sweep whose state cannot fit the device, says what is built),
 :func:`compile_programs`, then :func:`~acerjax.experiment.runner.run_chunks`
 (restore or init, run a chunk, checkpoint, :func:`log_chunk`, progress,
 :func:`should_stop`) and :func:`finish` (merged CSV, figures, summary).
@@ -24,6 +25,7 @@ import json
 import math
 import pathlib
 import re
+import sys
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -36,6 +38,7 @@ from acerjax.acer import AcerConfig, hparam_grid, make_learner, validate_hparams
 from acerjax.acer.config import check_int
 from acerjax.analysis import CURVE_COLUMNS, learning_curves, plot_sweep
 from acerjax.analysis.curves import read_curves_csv, reward_per_step
+from acerjax.experiment import memory
 from acerjax.experiment.csvlog import CsvLogger, merge_logs
 from acerjax.experiment.progress import ChunkProgress
 from acerjax.experiment.runner import RunResult, run_chunks
@@ -231,6 +234,36 @@ def build_batch(spec: SweepSpec, devices: Sequence[jax.Device] | None) -> SweepB
     (keys, hparams), _ = pad_learners((keys, hparams), mesh.size)
     keys, hparams = shard_learners((keys, hparams), mesh)
     return SweepBatch(learner, hparams, keys, names, seed_of, mesh)
+
+
+def announce(
+    spec: SweepSpec, batch: SweepBatch, *, enabled: bool = True, file=None
+) -> memory.MemoryEstimate:
+    """Step 1b, before anything compiles: the memory check, then one line.
+
+    Compiling the chunk program takes a minute or more on a CPU, with no
+    output; the line says what is being built (learners, their state in
+    bytes against the device's memory) and that compiling comes first.
+
+    Raises:
+      memory.SweepTooLarge: the learners' state exceeds the memory.
+    """
+    e = memory.estimate(batch.learner, batch.hparams, batch.keys, batch.mesh)
+    memory.check_fits(e)
+    if enabled and is_primary():
+        device = batch.mesh.devices.flat[0]
+        kind = getattr(device, "device_kind", device.platform)
+        on = f"{batch.mesh.size} × {kind}" if batch.mesh.size > 1 else kind
+        room = f" of {memory.size(e.available)} {e.where}" if e.available else ""
+        print(
+            f"{spec.name}: {batch.num} learners ({len(set(batch.names))} settings "
+            f"× {spec.seeds} seeds) on {on}, state {memory.size(e.needed)}{room}; "
+            f"compiling the {spec.chunk_steps}-step chunk first (a minute or more "
+            "on a CPU), then a report per chunk",
+            file=file or sys.stderr,
+            flush=True,
+        )
+    return e
 
 
 def compile_programs(spec: SweepSpec, batch: SweepBatch):
@@ -506,6 +539,10 @@ def run_sweep(
 
     Returns:
       A :class:`SweepResult`.
+
+    Raises:
+      memory.SweepTooLarge: before compiling, if the learners' state alone
+        exceeds the device's memory (the host's RAM on a CPU).
     """
     maybe_initialize_distributed()
     out = pathlib.Path(out_dir)
@@ -513,6 +550,7 @@ def run_sweep(
     if not resume and ckpt.exists() and any(ckpt.iterdir()):
         raise FileExistsError(f"{ckpt} holds checkpoints; pass resume=True")
     batch = build_batch(spec, devices)
+    announce(spec, batch, enabled=progress is not False)
     init_fn, chunk_fn, observe = compile_programs(spec, batch)
     log = open_log(spec, out)
     chunk_times = [time.perf_counter()]
