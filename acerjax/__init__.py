@@ -16,7 +16,18 @@ The half-cheetah and the peers need the optional ``mjx`` extra
 with the core install.
 """
 
-from acerjax.acer import (
+import os
+
+# The test extra installs jax's CUDA plugin for the deviceless H100 compiles.
+# On a machine without an NVIDIA driver its start-up check of the CUDA
+# libraries fails on every run, printing a traceback ("Jax plugin
+# configuration error ... Unable to load CUDA") before JAX uses the CPU
+# anyway. Without a driver there is nothing to check; compiling for a CUDA
+# target needs no CUDA libraries. With a driver the check stays.
+if not os.path.exists("/proc/driver/nvidia"):
+    os.environ.setdefault("JAX_SKIP_CUDA_CONSTRAINTS_CHECK", "1")
+
+from acerjax.acer import (  # noqa: E402
     AcerConfig,
     AcerHParams,
     half_cheetah_preset,
@@ -26,7 +37,7 @@ from acerjax.acer import (
     octopus_preset,
     randomized_truncated_coefficient,
 )
-from acerjax.optim import (
+from acerjax.optim import (  # noqa: E402
     FixedPointState,
     anchor_params,
     chain_at_anchor,
