@@ -2,7 +2,8 @@
 
 Each learner fills a table of ``max_episodes`` rows by episode index (static
 size, so it lives in the scan carry and under ``vmap``): return, length,
-success and the geometric means (eq. 21) of the actor's and the critic's
+success, the mean forward speed (for environments that report one, NaN
+otherwise) and the geometric means (eq. 21) of the actor's and the critic's
 step-sizes over the episode's steps, β read after each step's replays.
 """
 
@@ -26,12 +27,14 @@ class EpisodeAccumulator:
       length: ``[]`` int32 steps so far.
       log_actor_step_size: ``[]`` Σ ln β_θ over the episode's steps.
       log_critic_step_size: ``[]`` Σ ln β_ν over the episode's steps.
+      forward_speed: ``[]`` Σ of ``info["forward_speed"]`` (m/s) so far.
     """
 
     ret: jax.Array
     length: jax.Array
     log_actor_step_size: jax.Array
     log_critic_step_size: jax.Array
+    forward_speed: jax.Array
 
 
 @struct.dataclass
@@ -47,6 +50,10 @@ class EpisodeTable:
       actor_step_size: ``[E]`` geometric mean of β_θ over the episode's steps
         (eq. 21); the constant itself for constant learners.
       critic_step_size: ``[E]`` the same for β_ν.
+      forward_speed: ``[E]`` mean over the episode's steps of
+        ``info["forward_speed"]`` (m/s, the half-cheetahs; NaN for an
+        environment without one). Unlike the reward per step it holds no
+        penalties.
       count: ``[]`` int32 episodes finished.
     """
 
@@ -55,12 +62,13 @@ class EpisodeTable:
     success: jax.Array
     actor_step_size: jax.Array
     critic_step_size: jax.Array
+    forward_speed: jax.Array
     count: jax.Array
 
 
 def episode_init() -> EpisodeAccumulator:
     zero = jnp.float32(0.0)
-    return EpisodeAccumulator(zero, jnp.int32(0), zero, zero)
+    return EpisodeAccumulator(zero, jnp.int32(0), zero, zero, zero)
 
 
 def table_init(size: int) -> EpisodeTable:
@@ -71,6 +79,7 @@ def table_init(size: int) -> EpisodeTable:
         success=jnp.zeros((size,), bool),
         actor_step_size=nan,
         critic_step_size=nan,
+        forward_speed=nan,
         count=jnp.int32(0),
     )
 
@@ -83,6 +92,7 @@ def record_step(
     success: ArrayLike,
     step_sizes: tuple[ArrayLike, ArrayLike],
     hparams: Any,
+    forward_speed: ArrayLike = jnp.nan,
 ) -> tuple[EpisodeAccumulator, EpisodeTable]:
     """Add one step to the running episode; on ``done`` write its table row.
 
@@ -99,6 +109,8 @@ def record_step(
       step_sizes: ``(β_θ, β_ν)`` after this step's replays.
       hparams: the learner's ``AcerHParams`` (``use_fixed_point`` and the
         constants ``actor_step_size``, ``critic_step_size``).
+      forward_speed: this step's ``info["forward_speed"]`` (m/s); NaN (the
+        default) for environments without one.
 
     Returns:
       ``(acc, table)``: acc restarted after an episode end; the table row
@@ -115,6 +127,7 @@ def record_step(
         length=acc.length + 1,
         log_actor_step_size=acc.log_actor_step_size + jnp.log(beta_actor),
         log_critic_step_size=acc.log_critic_step_size + jnp.log(beta_critic),
+        forward_speed=acc.forward_speed + jnp.asarray(forward_speed, jnp.float32),
     )
     n = acc.length.astype(jnp.float32)
     use_fp = hparams.use_fixed_point
@@ -136,6 +149,7 @@ def record_step(
         success=put(table.success, jnp.asarray(success, bool)),
         actor_step_size=put(table.actor_step_size, actor_mean),
         critic_step_size=put(table.critic_step_size, critic_mean),
+        forward_speed=put(table.forward_speed, acc.forward_speed / n),
         count=table.count + done.astype(jnp.int32),
     )
     return tree_where(done, episode_init(), acc), table

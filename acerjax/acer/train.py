@@ -242,6 +242,7 @@ class Learner:
             info["success"],
             step_sizes,
             hparams,
+            forward_speed=info.get("forward_speed", jnp.nan),
         )
 
         # --- fault isolation: commit only finite steps of unflagged learners.
@@ -360,6 +361,7 @@ class Learner:
             "episode/success": table.success,
             "episode/actor_step_size": table.actor_step_size,
             "episode/critic_step_size": table.critic_step_size,
+            "episode/forward_speed": table.forward_speed,
             "episode/count": table.count,
             "fault/flag": state.fault.flag,
             "fault/step": state.fault.step,

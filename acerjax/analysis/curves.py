@@ -3,12 +3,14 @@
 The sweep scripts write one CSV row per finished episode of every learner with
 the columns of :data:`CURVE_COLUMNS`. This module turns those rows into the
 curves of the paper's figures: across-seed mean and one-sigma spread of the
-return, the reward per step (return / duration; the half-cheetah's forward
-speed in m/s less the control cost, Figs. 11–12), the success ratio
+return, the reward per step (return / duration: for the half-cheetahs the
+forward speed less the penalties, Figs. 11–12), the forward speed, the success ratio
 ("efficiency", Fig. 6) and the duration (Figs. 7–8), and the geometric mean of
-the step-sizes (eq. 21, Figs. 9 and 13). CSVs written before the
-``reward_per_step`` column existed still load: it is derived from the return
-and the length.
+the step-sizes (eq. 21, Figs. 9 and 13). ``forward_speed`` is the episode's
+mean forward speed in m/s (the half-cheetahs; empty, read as NaN, for the
+octopus arm). CSVs written before the ``reward_per_step`` or
+``forward_speed`` columns existed still load: the first is derived from the
+return and the length, the second reads as NaN.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ CURVE_COLUMNS = (
     "return",
     "length",
     "reward_per_step",
+    "forward_speed",
     "success",
     "actor_step_size",
     "critic_step_size",
@@ -60,7 +63,9 @@ class SettingCurves:
       success: ``[E]`` fraction of runs whose episode reached the goal.
       length_mean, length_std: ``[E]`` across-seed mean / std of the duration.
       reward_per_step_mean, reward_per_step_std: ``[E]`` across-seed mean / std
-        of return / duration (for the half-cheetah, about its speed in m/s).
+        of return / duration (for the half-cheetahs, speed less penalties).
+      forward_speed_mean, forward_speed_std: ``[E]`` across-seed mean / std of
+        the episode's mean forward speed, m/s (NaN without one).
       actor_step_size, critic_step_size: ``[E]`` geometric means across seeds.
     """
 
@@ -76,10 +81,15 @@ class SettingCurves:
     critic_step_size: np.ndarray
     reward_per_step_mean: np.ndarray
     reward_per_step_std: np.ndarray
+    forward_speed_mean: np.ndarray
+    forward_speed_std: np.ndarray
 
 
-# The columns read from a CSV; reward_per_step is derived from them.
-_READ_COLUMNS = tuple(c for c in CURVE_COLUMNS[3:] if c != "reward_per_step")
+# The columns every CSV has; reward_per_step is derived from them and
+# forward_speed (absent from older CSVs, empty for the octopus) is optional.
+_READ_COLUMNS = tuple(
+    c for c in CURVE_COLUMNS[3:] if c not in ("reward_per_step", "forward_speed")
+)
 
 
 def reward_per_step(episode_return: float, length: int) -> float:
@@ -100,7 +110,9 @@ def _table(rows: list[Mapping[str, object]], column: str) -> np.ndarray:
     out = np.full((len(seeds), episodes), np.nan)
     index = {s: i for i, s in enumerate(seeds)}
     for r in rows:
-        value = r[column]
+        value = r.get(column, "")
+        if value in ("", None):  # an optional column, absent or empty
+            continue
         if isinstance(value, str) and value in ("True", "False"):
             value = value == "True"
         out[index[int(r["seed"])], int(r["episode"])] = float(value)
@@ -139,7 +151,7 @@ def learning_curves(
         by_setting.setdefault(str(r["setting"]), []).append(r)
     curves = {}
     for setting, rs in by_setting.items():
-        tables = {c: _table(rs, c) for c in _READ_COLUMNS}
+        tables = {c: _table(rs, c) for c in (*_READ_COLUMNS, "forward_speed")}
         with np.errstate(invalid="ignore", divide="ignore"):
             tables["reward_per_step"] = np.where(
                 tables["length"] > 0, tables["return"] / tables["length"], 0.0
@@ -150,6 +162,7 @@ def learning_curves(
         ret, length = _smooth(t["return"], smooth), _smooth(t["length"], smooth)
         success = _smooth(t["success"], smooth)
         per_step = _smooth(t["reward_per_step"], smooth)
+        speed = _smooth(t["forward_speed"], smooth)
         log_a = _smooth(np.log(np.clip(t["actor_step_size"], 1e-300, None)), smooth)
         log_c = _smooth(np.log(np.clip(t["critic_step_size"], 1e-300, None)), smooth)
         curves[setting] = SettingCurves(
@@ -165,5 +178,7 @@ def learning_curves(
             critic_step_size=geometric_mean(np.exp(log_c), axis=0),
             reward_per_step_mean=per_step.mean(0),
             reward_per_step_std=per_step.std(0),
+            forward_speed_mean=speed.mean(0),
+            forward_speed_std=speed.std(0),
         )
     return curves

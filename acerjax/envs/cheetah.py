@@ -351,8 +351,9 @@ class HalfCheetah(Environment[HalfCheetahState, HalfCheetahParams]):
           ``(obs [17], state, reward, terminated, truncated, info)``: ``reward``
           float32 ``()``, ``terminated`` always False, ``truncated`` True once
           ``state.time`` reaches ``params.max_steps``; ``info`` holds
-          ``"success"`` (always False), ``"forward_reward"`` (x velocity,
-          m/s), ``"ctrl_cost"`` (``0.1 * |a|^2``), ``"x_position"`` and
+          ``"success"`` (always False), ``"forward_reward"`` and
+          ``"forward_speed"`` (both the x velocity, m/s), ``"ctrl_cost"``
+          (``0.1 * |a|^2``), ``"x_position"`` and
           ``"diverged"`` (the new observation is non-finite or has an entry
           above ``DIVERGED_OBS`` in magnitude: the physics blew up, which cheap
           solver settings can do; the environment only reports it), each a
@@ -383,6 +384,7 @@ class HalfCheetah(Environment[HalfCheetahState, HalfCheetahParams]):
         info = {
             "success": jnp.zeros((), jnp.bool_),
             "forward_reward": forward_reward,
+            "forward_speed": forward_reward,  # m/s, the CSV's forward_speed
             "ctrl_cost": ctrl_cost,
             "x_position": x,
             "diverged": diverged,

@@ -380,12 +380,18 @@ def log_chunk(log, spec: SweepSpec, batch: SweepBatch, chunk: int, view) -> None
                     "return": float(ret),
                     "length": length,
                     "reward_per_step": reward_per_step(ret, length),
+                    "forward_speed": _speed(m["episode/forward_speed"][j, e]),
                     "success": bool(m["episode/success"][j, e]),
                     "actor_step_size": float(m["episode/actor_step_size"][j, e]),
                     "critic_step_size": float(m["episode/critic_step_size"][j, e]),
                 }
             )
     log.append(chunk, rows)
+
+
+def _speed(value) -> float | str:
+    """An episode's forward speed for the CSV: empty without one (octopus)."""
+    return float(value) if np.isfinite(value) else ""
 
 
 def make_progress(spec: SweepSpec, batch: SweepBatch, enabled: bool | None):

@@ -23,8 +23,11 @@ def _rows():
         ("fixed_point", 1): [(-20.0, 400, 0, 0.125, 0.001)],
         ("const_1e-02", 0): [(-30.0, 500, 0, 1e-2, 1e-2)],
     }
+    # Forward speed (m/s) of each episode; an octopus-like row leaves it empty.
+    speeds = {("fixed_point", 0): [0.5, 1.5], ("fixed_point", 1): [2.5]}
     for (setting, seed), eps in data.items():
         for e, (ret, length, success, a, c) in enumerate(eps):
+            speed = speeds.get((setting, seed), [""] * len(eps))[e]
             rows.append(
                 dict(
                     zip(
@@ -36,6 +39,7 @@ def _rows():
                             ret,
                             length,
                             ret / length,
+                            speed,
                             bool(success),
                             a,
                             c,
@@ -66,6 +70,10 @@ def test_curves_average_over_seeds_and_truncate_to_complete_episodes():
     assert fp.reward_per_step_mean[0] == pytest.approx(-0.035)
     assert fp.reward_per_step_std[0] == pytest.approx(0.015)
     assert curves["const_1e-02"].return_mean.tolist() == [-30.0]
+    # Forward speed: 0.5 and 2.5 m/s, mean 1.5, std 1.0; none for the constant.
+    assert fp.forward_speed_mean[0] == pytest.approx(1.5)
+    assert fp.forward_speed_std[0] == pytest.approx(1.0)
+    assert np.isnan(curves["const_1e-02"].forward_speed_mean[0])
 
 
 def test_reward_per_step_is_return_over_length():
@@ -73,8 +81,8 @@ def test_reward_per_step_is_return_over_length():
     assert reward_per_step(5.0, 0) == 0.0
 
 
-def test_a_csv_without_the_reward_per_step_column_still_loads(tmp_path):
-    old = [c for c in CURVE_COLUMNS if c != "reward_per_step"]
+def test_a_csv_without_the_derived_and_optional_columns_still_loads(tmp_path):
+    old = [c for c in CURVE_COLUMNS if c not in ("reward_per_step", "forward_speed")]
     path = tmp_path / "old.csv"
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=old, extrasaction="ignore")
@@ -83,6 +91,7 @@ def test_a_csv_without_the_reward_per_step_column_still_loads(tmp_path):
     assert "reward_per_step" not in read_curves_csv(path)[0]
     fp = learning_curves(read_curves_csv(path), smooth=1)["fixed_point"]
     assert fp.reward_per_step_mean[0] == pytest.approx(-0.035)
+    assert np.isnan(fp.forward_speed_mean[0])
 
 
 def test_smoothing_is_a_trailing_mean():

@@ -157,11 +157,12 @@ class PaperHalfCheetah(Environment[PaperCheetahState, PaperCheetahParams]):
     at (0, 0.1), at rest); ``key`` is unused.
 
     ``info``: ``success`` (mean trunk speed since the reset >=
-    ``params.success_speed``), ``speed`` (trunk x velocity), ``distance``
-    (trunk's unwrapped x run since the reset), ``clip_penalty``, the
-    physics' ``substeps``, ``halvings``, ``events``, ``solves`` (chain
-    solves, the step's cost), ``capped`` (a loop of the step hit its cap: the
-    step is not faithful) and ``bad_state``.
+    ``params.success_speed``), ``speed`` and ``forward_speed`` (both the
+    trunk's x velocity, m/s), ``distance`` (trunk's unwrapped x run since
+    the reset), ``clip_penalty``, the physics' ``substeps``, ``halvings``,
+    ``events``, ``solves`` (chain solves, the step's cost), ``capped`` (a
+    loop of the step hit its cap: the step is not faithful) and
+    ``bad_state``.
 
     Args:
       max_steps: the episode length of :attr:`default_params`.
@@ -277,6 +278,8 @@ class PaperHalfCheetah(Environment[PaperCheetahState, PaperCheetahParams]):
         info = {
             "success": mean_speed >= params.success_speed,
             "speed": keep(terms.speed, jnp.zeros((), jnp.float64)),
+            # The name both half-cheetahs give it (the CSV's forward_speed).
+            "forward_speed": keep(terms.speed, jnp.zeros((), jnp.float64)),
             "distance": distance,
             "clip_penalty": physics.clip_penalty,
             "substeps": jnp.asarray(physics.substeps, jnp.int32),
