@@ -90,6 +90,8 @@ class SweepScript:
       build_spec: ``(args, size preset) -> SweepSpec``; flags the user left
         unset are ``None`` (see :func:`pick`).
       smooth: moving-average window (episodes) of the figures.
+      notes: ``{size name: text}`` printed after the report of a run of that
+        size (e.g. what a small run can and cannot show).
     """
 
     name: str
@@ -98,6 +100,7 @@ class SweepScript:
     add_flags: Callable[[argparse.ArgumentParser], None]
     build_spec: Callable[[argparse.Namespace, Mapping[str, Any]], Any]
     smooth: int = 10
+    notes: Mapping[str, str] = dataclasses.field(default_factory=dict)
 
     def parser(self) -> SweepParser:
         """The flags every sweep script takes, then the script's own."""
@@ -126,7 +129,12 @@ class SweepScript:
             help="the replay step: the XLA reference or the fused Pallas kernel "
             "(docs/kernels.md; interpret mode, slow, off a GPU)",
         )
-        p.add_argument("--out", default=None, help="results folder")
+        p.add_argument(
+            "--out",
+            default=None,
+            help=f"results folder (default runs/{self.name}-SIZE, e.g. "
+            f"runs/{self.name}-small)",
+        )
         p.add_argument("--ckpt-dir", default=None, help="checkpoint folder")
         p.add_argument(
             "--no-resume",
@@ -199,6 +207,8 @@ class SweepScript:
             p.exit(2, f"{p.prog}: error: {e}\n")
         if is_primary():
             report = sweep_report(result, wall_seconds=time.perf_counter() - start)
+            note = self.notes.get(args.size)
+            report += f"\n\n{note}" if note else ""
             print(report, file=file or sys.stdout, flush=True)
         return result
 
