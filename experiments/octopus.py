@@ -82,11 +82,12 @@ SMALL_NOTE = """\
 What this small run can show: the fixed point finds its step-sizes on-line,
 with no tuning (β starts at 1, is halved until stable, then keeps falling:
 figures/octopus_step_sizes.png), and whether it learns at least as fast as
-the best hand-picked constant over the first 20 episodes. What it cannot show: the paper's result after 240 episodes
-(efficiency ~0.94, ~115 steps to the goal) or the comparison with every
-constant; 5 seeds detect only large differences. The paper-size sweep
-(10 seeds, 5 settings, 240 episodes, an H100) and its per-stage tables are
-in docs/RESULTS.md; run it with --size paper."""
+the best hand-picked constant over the first 20 episodes. What it cannot
+show: the paper's result after 240 episodes (efficiency ~0.94, ~115 steps
+to the goal) or the comparison with every constant; 5 seeds detect only
+large differences. The paper-size sweep (10 seeds, 5 settings, 240
+episodes, an H100) and its per-stage tables are in docs/RESULTS.md; run it
+with --size paper."""
 
 SCRIPT = SweepScript(
     name="octopus",
