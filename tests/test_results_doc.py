@@ -155,6 +155,30 @@ def test_small_default_tables_are_the_claims_output():
     )
 
 
+def test_small_default_replication_and_pooled_test():
+    from acerjax.analysis.claims import compare_to_constants, verdict_table
+
+    section = _section("Octopus arm, small default (CPU)")
+    second = read_curves_csv(RESULTS / "octopus_small_cpu_seed1" / "octopus_curves.csv")
+    assert verdict_table(stage_stats(second, equal_stages(20, 4))) in section
+    first = read_curves_csv(RESULTS / "octopus_small_cpu" / "octopus_curves.csv")
+    pooled = first + [dict(r, seed=str(int(r["seed"]) + 5)) for r in second]
+    (c,) = compare_to_constants(stage_stats(pooled, [(0, 20)]))
+    assert (c.runs, c.runs_constant) == (10, 10)
+    assert (
+        f"by {c.advantage:.1f} [{c.ci_low:.1f}, {c.ci_high:.1f}] (Welch's t "
+        f"{c.t:.1f}, df {c.df:.1f}, p = {c.p:.3f})"
+    ) in " ".join(section.split())
+    # The paper-size sweep's episodes 0–19 quoted beside it (--stages 12).
+    paper = read_curves_csv(RESULTS / "octopus_curves.csv")
+    early = [
+        c
+        for c in compare_to_constants(stage_stats(paper, [(0, 20)]))
+        if c.constant == "const_1e-03"
+    ][0]
+    assert f"{early.advantage:.1f} [{early.ci_low:.1f}, {early.ci_high:.1f}]" in section
+
+
 # --- the half-cheetahs ------------------------------------------------------
 
 
