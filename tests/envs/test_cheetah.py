@@ -177,6 +177,10 @@ def test_steps_match_brax(env, fns, brax_envs, actions, frame_skip):
         np.testing.assert_allclose(
             info["forward_reward"], nxt.metrics["reward_run"], rtol=0, atol=BRAX_ATOL
         )
+        # The CSV's forward_speed: Brax's x velocity (reward_run, weight 1).
+        np.testing.assert_allclose(
+            info["forward_speed"], nxt.metrics["x_velocity"], rtol=0, atol=BRAX_ATOL
+        )
         np.testing.assert_allclose(
             info["ctrl_cost"], -nxt.metrics["reward_ctrl"], rtol=1e-6
         )

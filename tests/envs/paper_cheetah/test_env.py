@@ -137,6 +137,9 @@ def test_one_step_from_recorded_states(env, batch_step, name):
     np.testing.assert_allclose(_raw(obs), seq.obs[rows + 1], rtol=0, atol=1e-9)
     np.testing.assert_allclose(reward, seq.rewards[rows], rtol=0, atol=1e-9)
     np.testing.assert_allclose(info["clip_penalty"], clip[rows], rtol=0, atol=1e-9)
+    # The CSV's forward_speed: the trunk's speed of the next recorded state.
+    speed = np.asarray(terms.speed)[rows + 1]
+    np.testing.assert_allclose(info["forward_speed"], speed, rtol=0, atol=1e-9)
     assert not np.any(terminated) and not np.any(truncated)
     assert not np.any(info["capped"])
 
