@@ -114,6 +114,8 @@ class SweepScript:
       build_spec: ``(args, size preset) -> SweepSpec``; flags the user left
         unset are ``None`` (see :func:`pick`).
       smooth: moving-average window (episodes) of the figures.
+      notes: ``{size name: text}`` printed after the report of a run of that
+        size (e.g. what a small run can and cannot show).
     """
 
     name: str
@@ -122,6 +124,7 @@ class SweepScript:
     add_flags: Callable[[argparse.ArgumentParser], None]
     build_spec: Callable[[argparse.Namespace, Mapping[str, Any]], Any]
     smooth: int = 10
+    notes: Mapping[str, str] = dataclasses.field(default_factory=dict)
 
     def parser(self) -> SweepParser:
         """The flags every sweep script takes, then the script's own."""
@@ -166,7 +169,12 @@ class SweepScript:
             "(acerjax.experiment.ablation; numeric overrides only, seeds from "
             "--seeds unless the file names them)",
         )
-        p.add_argument("--out", default=None, help="results folder")
+        p.add_argument(
+            "--out",
+            default=None,
+            help=f"results folder (default runs/{self.name}-SIZE, e.g. "
+            f"runs/{self.name}-small)",
+        )
         p.add_argument("--ckpt-dir", default=None, help="checkpoint folder")
         p.add_argument(
             "--no-resume",
@@ -234,6 +242,7 @@ class SweepScript:
             ``EXIT_STOPPED`` after the report of a sweep a signal stopped.
         """
         from acerjax.experiment.checkpoint import CheckpointError
+        from acerjax.experiment.memory import SweepTooLarge
         from acerjax.experiment.runner import EXIT_STOPPED
         from acerjax.experiment.sharding import is_primary
         from acerjax.experiment.sweep import run_sweep  # keeps --help fast
@@ -254,13 +263,15 @@ class SweepScript:
                 smooth=self.smooth,
                 writers=writers,
             )
-        except (CheckpointError, FileExistsError) as e:
+        except (CheckpointError, FileExistsError, SweepTooLarge) as e:
             # E.g. the same --out with other flags: the checkpoint names the
             # differing fields; a traceback would add nothing.
             p = self.parser()
             p.exit(2, f"{p.prog}: error: {e}\n")
         if is_primary():
             report = sweep_report(result, wall_seconds=time.perf_counter() - start)
+            note = self.notes.get(args.size)
+            report += f"\n\n{note}" if note else ""
             print(report, file=file or sys.stdout, flush=True)
         if result.stopped_by_request:
             sys.exit(EXIT_STOPPED)
@@ -293,6 +304,7 @@ def sweep_report(result, *, wall_seconds: float, stages: int = 4) -> str:
         diverged_settings,
         equal_stages,
         stage_stats,
+        verdict_note,
         verdict_table,
     )
     from acerjax.analysis.curves import read_curves_csv
@@ -308,7 +320,7 @@ def sweep_report(result, *, wall_seconds: float, stages: int = 4) -> str:
         episodes = 1 + max(int(r["episode"]) for r in rows)
         stats = stage_stats(rows, equal_stages(episodes, stages))
         diverged = diverged_settings(result.summary_path)
-        lines += ["", "fixed point vs each constant (return; z > 2: better):"]
+        lines += ["", f"fixed point vs each constant ({verdict_note()}):"]
         lines += [verdict_table(stats, diverged=diverged)]
     resumed = (
         f", resumed after chunk {result.resumed_from}"
