@@ -270,13 +270,14 @@ def test_reset_and_step_shapes_dtypes(env, fns):
         assert set(info) == {
             "success",
             "forward_reward",
+            "forward_speed",
             "ctrl_cost",
             "x_position",
             "diverged",
         }
         for k in ("success", "diverged"):
             assert info[k].shape == () and info[k].dtype == jnp.bool_ and not info[k]
-        for k in ("forward_reward", "ctrl_cost", "x_position"):
+        for k in ("forward_reward", "forward_speed", "ctrl_cost", "x_position"):
             assert info[k].shape == () and info[k].dtype == jnp.float32, k
 
 

@@ -91,7 +91,7 @@ def test_a_toml_and_a_json_grid_give_the_same_arms(tmp_path):
         ),
         ({"axis": [{"key": "gamma", "values": ["a"]}]}, "gamma must be a number"),
         ({"axis": [{"key": "constant", "values": [-1.0]}]}, "constant must be"),
-        ({"axis": [{"key": "replay_impl", "values": ["cuda"]}]}, "one of ('xla'"),
+        ({"axis": [{"key": "replay_impl", "values": ["cuda"]}]}, "one of ('auto',"),
         ({"axis": [{"key": "gamma"}]}, "needs a key and a non-empty values"),
         ({"arm": [{"set": {"gamma": 0.9}}]}, "arm 0 needs a name"),
         ({"arm": [{"name": "x", "sets": {}}]}, "unknown fields ['sets']"),
@@ -263,13 +263,15 @@ def test_the_cli_takes_a_grid_file_with_seeds_from_the_flags(tmp_path, capsys):
         '[[axis]]\nkey = "actor_fixed_point.alpha0"\nvalues = [0.05, 0.8]\n'
         '[[arm]]\nname = "k0=5"\nset = { "fixed_point.k0" = 5 }\nseeds = 2\n'
     )
+    _, plain, _ = script.parse(["--seeds", "3"])
     _, spec, _ = script.parse(["--seeds", "3", "--grid", str(grid)])
     assert [(a.name, a.seeds) for a in spec.arms] == [
         ("actor.alpha0=0.05", 3),
         ("actor.alpha0=0.8", 3),
         ("k0=5", 2),
     ]
-    assert spec.seeds == 3 and spec.constants == (1e-2, 1e-3)  # the paper grid stays
+    # The script's own grid stays.
+    assert spec.seeds == 3 and spec.constants == plain.constants
     # A static option is one program per value: the plain CLI refuses it.
     grid.write_text('[[axis]]\nkey = "fixed_point.scaling"\nvalues = ["decay"]\n')
     with pytest.raises(SystemExit):

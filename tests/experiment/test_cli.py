@@ -126,10 +126,17 @@ def test_replay_impl_reaches_the_learner_config(octopus, capsys):
     _, spec, _ = octopus.parse(["--replay-impl", "pallas"])
     assert spec.config.replay_impl == "pallas"
     _, spec, _ = octopus.parse([])
-    assert spec.config.replay_impl == "xla"  # the reference is the default
-    module = _load("cheetah")
-    args = module.SCRIPT.parser().parse_args(["--replay-impl", "pallas"])
-    assert module.build_config(args, module.SIZES["small"]).replay_impl == "pallas"
+    # The default: the faster one measured for the device (XLA on this CPU).
+    assert spec.config.replay_impl == "auto"
+    assert spec.config.effective_replay_impl == "xla"
+    # The half-cheetah's 160-unit networks are not offered the fused replay
+    # (XLA won on the card): a one-line refusal naming the field.
+    with pytest.raises(SystemExit) as info:
+        _load("cheetah").SCRIPT.parse(["--replay-impl", "pallas"])
+    assert info.value.code == 2
+    assert (
+        "replay_impl='pallas' is offered for hidden layers" in capsys.readouterr().err
+    )
     with pytest.raises(SystemExit) as info:
         octopus.parse(["--replay-impl", "triton"])
     assert info.value.code == 2
