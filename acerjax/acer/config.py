@@ -162,8 +162,8 @@ class AcerConfig:
         fused kernel :mod:`acerjax.kernels.replay`, one launch per
         environment step for all learners; Pallas interpret mode off a GPU)
         or ``"auto"`` (default): the faster one measured for the backend
-        and these networks (:attr:`effective_replay_impl`). ``"pallas"`` supports the
-        fixed-point/constant rule
+        and these networks (:attr:`effective_replay_impl`). ``"pallas"``
+        supports the fixed-point/constant rule
         (:class:`~acerjax.acer.step_rules.FixedPointRule`) only, with the
         same static fixed-point options for actor and critic, and hidden
         layers of at most :data:`FUSED_MAX_HIDDEN` units.
@@ -220,11 +220,14 @@ class AcerConfig:
             raise ValueError(
                 f"replay_impl must be one of {REPLAY_IMPLS}, got {self.replay_impl!r}"
             )
-        if self.replay_impl != "pallas":
-            return
+        if self.replay_impl == "pallas" and (why := self._fused_replay_refusal()):
+            raise ValueError(why)
+
+    def _fused_replay_refusal(self) -> str | None:
+        """Why ``replay_impl="pallas"`` is refused for this config (None: it is not)."""
         widest = max(self.actor_hidden, self.critic_hidden)
         if widest > FUSED_MAX_HIDDEN:
-            raise ValueError(
+            return (
                 f"replay_impl='pallas' is offered for hidden layers of at most"
                 f" {FUSED_MAX_HIDDEN} units (it loses to XLA beyond: 22.4 ms vs"
                 f" 3.26 ms per environment step for 160 units on an H200), got"
@@ -232,7 +235,7 @@ class AcerConfig:
                 f" critic_hidden={self.critic_hidden}; use replay_impl='xla'"
             )
         if not isinstance(self.step_rule, FixedPointRule):
-            raise ValueError(
+            return (
                 "replay_impl='pallas' supports only the fixed-point/constant step"
                 f" rule FixedPointRule(), got step_rule={self.step_rule!r};"
                 " use replay_impl='xla'"
@@ -242,11 +245,12 @@ class AcerConfig:
         for name in ("scaling", "hbar_floor", "increment"):
             a, c = getattr(actor, name), getattr(critic, name)
             if a != c:
-                raise ValueError(
+                return (
                     "replay_impl='pallas' needs the same static option for both"
                     f" fixed-point modules: hparams.actor_fixed_point.{name}={a!r},"
                     f" hparams.critic_fixed_point.{name}={c!r}"
                 )
+        return None
 
     @property
     def effective_replay_impl(self) -> str:
@@ -257,11 +261,7 @@ class AcerConfig:
 
     def fused_replay_applies(self) -> bool:
         """Whether ``replay_impl="pallas"`` would be accepted for this config."""
-        try:
-            self.replace(replay_impl="pallas")
-        except ValueError:
-            return False
-        return True
+        return self._fused_replay_refusal() is None
 
     def replace(self, **changes: Any) -> AcerConfig:
         """A copy with some fields changed (validated again)."""
