@@ -59,9 +59,9 @@ def default_window_block(k_max: int, backend: str | None = None) -> int:
     On a CPU the window is evaluated in blocks of :data:`WINDOW_BLOCK` rows
     while rows count (K has mean ρ/(1 − ρ) against K_max + 1 rows). On a
     GPU each trip of that loop costs launches and a host round trip, so
-    the whole window (K_max + 1 rows) is one block, with no loop: measured
-    2.5× faster for the half-cheetah's replay step on an H100
-    (``docs/kernels.md``).
+    the whole window (K_max + 1 rows) is one block, with no loop: at 50
+    learners on an H200, 3.4× (octopus) and 4.2× (half-cheetah) faster per
+    environment step than blocks of 8 (``docs/kernels.md``).
     """
     backend = backend or jax.default_backend()
     return k_max + 1 if backend == "gpu" else WINDOW_BLOCK
