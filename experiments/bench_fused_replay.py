@@ -138,9 +138,7 @@ def make_programs(sizes: Sizes, learners: int, env_steps: int, interpret: bool):
         )
         for name, b in (("xla", None), ("xla_block8", WINDOW_BLOCK))
     }
-    spec = make_spec(
-        nets, policy, k_max=k_max, capacity=sizes.buffer_size, num_steps=S, hparams=hp
-    )
+    spec = make_spec(nets, policy, k_max=k_max, capacity=sizes.buffer_size, num_steps=S)
     discrete = isinstance(sizes.action_space, DiscreteActions)
     layout = TransitionLayout(sizes.observation_size, policy.action_shape(), discrete)
     k_agents, k_data, k_bits = jax.random.split(jax.random.key(0), 3)

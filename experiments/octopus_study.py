@@ -5,14 +5,15 @@ compared with the default fixed-point learner on the final stage of the run:
 
 * ``settings``: the paper's five settings (fixed point, constant 10⁻¹…10⁻⁴);
 * ``k0``, ``kappa0``, ``n_min``: the numeric reconstructed choices;
-* ``scaling``, ``hbar_floor``, ``increment``: the static ones;
+* ``scaling``, ``hbar_floor``, ``increment``: the formula choices;
 * ``alpha0_actor``, ``alpha0_critic``: the fixed point's own α₀;
 * ``replay``: the same fixed-point learner with the other replay (fused
   Pallas kernel against the XLA reference).
 
-Numeric arms share the learner axis of one program; each distinct static
-option (and the other replay) is a program of its own; the programs run back
-to back, each a resumable sweep (``{name}_curves.csv`` in the sweep's CSV
+Every arm but the other replay's shares the learner axis of one program
+(the fixed point's formula choices are per-learner codes, chosen by
+selects); the other replay is a second program. The programs run back to
+back, each a resumable sweep (``{name}_curves.csv`` in the sweep's CSV
 format, ``setting`` naming the arm). A call stops starting chunks after
 ``--deadline`` seconds and rerunning the same command resumes; once every
 program is complete (or with ``--analyse``) the analysis writes, under
@@ -26,6 +27,8 @@ effect with its 95 % interval, test, seeds, conclusion) and
         --scaling learner_scaling.json    # and each one's longest run
     python experiments/octopus_study.py --size paper --out runs/octopus_study \\
         --deadline 480 --export $OUT      # one call on a card; rerun to go on
+    python experiments/octopus_study.py --size paper --out runs/octopus_study \\
+        --programs octopus_study --deadline 480   # this program only
     python experiments/octopus_study.py --size tiny --out /tmp/study   # CPU smoke
     python experiments/octopus_study.py --out runs/octopus_study --analyse
 
@@ -82,7 +85,7 @@ SIZES = {
         replay_impl="xla",
         seeds=dict(settings=2, choice=2, alpha0=2, replay=2),
         networks=dict(actor_hidden=8, critic_hidden=8, buffer_size=256),
-        # One numeric and one static question: two programs.
+        # A numeric question and a formula choice, on one learner axis.
         questions=("settings", "k0", "hbar_floor"),
     ),
 }
@@ -372,6 +375,13 @@ def parser() -> argparse.ArgumentParser:
         f"the last {PROGRAM_MARGIN} s before it (rerun to resume)",
     )
     p.add_argument(
+        "--programs",
+        nargs="+",
+        default=None,
+        help="run only these programs of the design (names as --plan prints"
+        " them), e.g. those that fit the machine's time; rerun for the rest",
+    )
+    p.add_argument(
         "--plan", action="store_true", help="print the programs, run nothing"
     )
     p.add_argument(
@@ -406,6 +416,12 @@ def main(argv=None) -> int:
                 f"the grid has no arm named {args.reference!r} (--reference)"
             )
         specs = sweep_specs(args, size, arms)
+        unknown = sorted(set(args.programs or ()) - {s.name for s in specs})
+        if unknown:
+            raise ValueError(
+                f"argument --programs: no program {unknown} in the design"
+                f" ({[s.name for s in specs]})"
+            )
     except (ValueError, OSError) as e:
         p.error(str(e))
     if args.plan:
@@ -436,6 +452,8 @@ def main(argv=None) -> int:
     for spec in specs:
         if complete(out, spec):
             print(f"{spec.name}: complete")
+            continue
+        if args.programs is not None and spec.name not in args.programs:
             continue
         # A program's first chunk waits for its compile (and, on a resume,
         # the restore): none starts in the last PROGRAM_MARGIN seconds.

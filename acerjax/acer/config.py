@@ -122,14 +122,27 @@ class AcerHParams:
     penalty_bound: Any = 20.0
     rule_index: Any = 0
 
+    def coded(self) -> AcerHParams:
+        """A copy whose fixed-point options are codes: every leaf a number.
+
+        (:meth:`acerjax.optim.FixedPointHyperParams.coded`; e.g. before
+        ``jax.tree.map`` over the leaves.)
+        """
+        return self.replace(
+            actor_fixed_point=self.actor_fixed_point.coded(),
+            critic_fixed_point=self.critic_fixed_point.coded(),
+        )
+
 
 def canonicalize_hparams(hparams: AcerHParams) -> AcerHParams:
     """Cast every leaf to float32 (``use_fixed_point`` to bool), keeping shapes.
 
     Python floats and float64 NumPy arrays would otherwise change dtypes (and
-    so recompile) from one call to the next.
+    so recompile) from one call to the next. The fixed-point options become
+    their codes (:meth:`AcerHParams.coded`), so learners with different
+    options can be stacked into one batch.
     """
-    as_float = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), hparams)
+    as_float = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), hparams.coded())
     return as_float.replace(use_fixed_point=jnp.asarray(hparams.use_fixed_point) != 0)
 
 
@@ -164,9 +177,8 @@ class AcerConfig:
         or ``"auto"`` (default): the faster one measured for the backend
         and these networks (:attr:`effective_replay_impl`). ``"pallas"``
         supports the fixed-point/constant rule
-        (:class:`~acerjax.acer.step_rules.FixedPointRule`) only, with the
-        same static fixed-point options for actor and critic, and hidden
-        layers of at most :data:`FUSED_MAX_HIDDEN` units.
+        (:class:`~acerjax.acer.step_rules.FixedPointRule`) only, with
+        hidden layers of at most :data:`FUSED_MAX_HIDDEN` units.
     """
 
     env: Environment
@@ -240,16 +252,6 @@ class AcerConfig:
                 f" rule FixedPointRule(), got step_rule={self.step_rule!r};"
                 " use replay_impl='xla'"
             )
-        # The kernel compiles one fixed-point variant for both networks.
-        actor, critic = self.hparams.actor_fixed_point, self.hparams.critic_fixed_point
-        for name in ("scaling", "hbar_floor", "increment"):
-            a, c = getattr(actor, name), getattr(critic, name)
-            if a != c:
-                return (
-                    "replay_impl='pallas' needs the same static option for both"
-                    f" fixed-point modules: hparams.actor_fixed_point.{name}={a!r},"
-                    f" hparams.critic_fixed_point.{name}={c!r}"
-                )
         return None
 
     @property
@@ -314,10 +316,10 @@ def _check_range(name: str, arr: np.ndarray, value: Any) -> None:
 
 def _check_fixed_point(name: str, hp: FixedPointHyperParams) -> None:
     """Each learner's module through :func:`acerjax.optim.check_hyperparams`."""
-    leaves = {
+    leaves = {  # an option's name stays as it is
         f.name: np.asarray(getattr(hp, f.name), np.float64).reshape(-1)
         for f in dataclasses.fields(hp)
-        if f.metadata.get("pytree_node", True)
+        if not isinstance(getattr(hp, f.name), str)
     }
     for i in range(max(len(v) for v in leaves.values())):
         one = hp.replace(**{k: float(v[i % len(v)]) for k, v in leaves.items()})
@@ -359,6 +361,8 @@ def validate_hparams(config: AcerConfig, hparams: AcerHParams) -> None:
         name = ".".join(getattr(k, "name", str(k)) for k in path)
         if isinstance(value, jax.core.Tracer):
             raise ValueError(f"{name} is traced: validate concrete hparams")
+        if isinstance(value, str):  # a fixed-point option's name: checked below
+            continue
         arr = np.asarray(value, dtype=np.float64)
         shapes.add(arr.shape)
         if not np.all(np.isfinite(arr)):

@@ -326,7 +326,6 @@ class Learner:
             k_max=cfg.k_max,
             capacity=cfg.buffer_size,
             num_steps=cfg.comp_steps,
-            hparams=hparams,
         )
         return fused_replay_one(
             spec,

@@ -2,12 +2,13 @@
 
 An ablation grid is a list of *arms*: each arm is one setting (a set of
 overrides of the base :class:`~acerjax.acer.AcerHParams` and config) run with
-``seeds`` seeds. Overrides of numeric leaves (the fixed point's α₀, k₀, κ₀,
-n_min, constant step-sizes, γ, …) differ per learner, so any number of such
-arms share one ``jit(vmap(...))`` program. Overrides of static options (the
-fixed point's ``scaling``, ``hbar_floor``, ``increment``; the config's
-``replay_impl``) change the program: :func:`programs` groups the arms by
-those, one program per distinct combination, each run as one sweep.
+``seeds`` seeds. Overrides of hyperparameters (the fixed point's α₀, k₀,
+κ₀, n_min and its reconstructed options ``scaling``, ``hbar_floor``,
+``increment``; constant step-sizes, γ, …) differ per learner, so any number
+of such arms share one ``jit(vmap(...))`` program (an option is a
+per-learner code, :class:`~acerjax.optim.FixedPointHyperParams`). Only the
+config's ``replay_impl`` changes the program: :func:`programs` groups the
+arms by it, one program per implementation, each run as one sweep.
 
 Keys of an override:
 
@@ -59,8 +60,8 @@ from typing import Any
 from acerjax.acer.config import AcerConfig, AcerHParams, check_int
 from acerjax.acer.sweep import setting_name, stack_hparams
 from acerjax.optim import FixedPointHyperParams
+from acerjax.optim.fixed_point import OPTION_CHOICES
 
-STATIC_FIXED_POINT = ("scaling", "hbar_floor", "increment")
 _MODULES = ("actor_fixed_point", "critic_fixed_point")
 _FP_FIELDS = tuple(f.name for f in dataclasses.fields(FixedPointHyperParams))
 _LEAVES = tuple(
@@ -103,7 +104,7 @@ class Arm:
 
 
 def _is_static(key: str) -> bool:
-    return key == "replay_impl" or key.rpartition(".")[2] in STATIC_FIXED_POINT
+    return key == "replay_impl"
 
 
 def _check_override(arm: str, key: str, value: Any) -> None:
@@ -123,10 +124,11 @@ def _check_override(arm: str, key: str, value: Any) -> None:
             raise ValueError(
                 f"{where}: unknown fixed-point field {field!r}; one of {_FP_FIELDS}"
             )
-        if field in STATIC_FIXED_POINT:
-            # Checked with the module's own messages when the arm is applied.
-            if not isinstance(value, str):
-                raise ValueError(f"{where} must be a string, got {value!r}")
+        if field in OPTION_CHOICES:
+            if value not in OPTION_CHOICES[field]:
+                raise ValueError(
+                    f"{where} must be one of {OPTION_CHOICES[field]}, got {value!r}"
+                )
         elif not _number(value):
             raise ValueError(f"{where} must be a number, got {value!r}")
     elif module == "" and key in _LEAVES:
@@ -151,11 +153,11 @@ def _positive_number(value: Any) -> bool:
 
 
 def apply_arm(config: AcerConfig, arm: Arm) -> tuple[AcerConfig, AcerHParams]:
-    """The arm's config (its static overrides) and hparams (all its overrides).
+    """The arm's config (its ``replay_impl``) and hparams (its other overrides).
 
-    The config is ``config`` with the arm's ``replay_impl`` and static
-    fixed-point options (validated by :class:`AcerConfig`); the hparams are
-    ``config.hparams`` with every override, one learner's scalar leaves.
+    The config is ``config`` with the arm's ``replay_impl`` (validated by
+    :class:`AcerConfig`); the hparams are ``config.hparams`` with every
+    other override, one learner's scalar leaves.
 
     Example:
       >>> from acerjax.acer import octopus_preset
@@ -182,8 +184,7 @@ def apply_arm(config: AcerConfig, arm: Arm) -> tuple[AcerConfig, AcerHParams]:
     if not arm.static:
         return config, hp  # the base program's own config
     try:
-        hparams = _with_statics(config.hparams, hp)
-        config = config.replace(hparams=hparams, replay_impl=replay_impl)
+        config = config.replace(replay_impl=replay_impl)
     except ValueError as err:
         raise ValueError(f"arm {arm.name!r}: {err}") from None
     return config, hp
@@ -197,22 +198,13 @@ def _constant(hp: AcerHParams, value: Value) -> AcerHParams:
     )
 
 
-def _with_statics(base: AcerHParams, arm: AcerHParams) -> AcerHParams:
-    """``base`` with ``arm``'s static fixed-point options."""
-    out = base
-    for name in _MODULES:
-        opts = {f: getattr(getattr(arm, name), f) for f in STATIC_FIXED_POINT}
-        out = out.replace(**{name: getattr(out, name).replace(**opts)})
-    return out
-
-
 def program_tag(arm: Arm) -> str:
     """The program of an arm as a file-name part: ``""`` for the base program.
 
     Example:
       >>> program_tag(Arm("x", (("fixed_point.scaling", "decay"),
       ...                      ("replay_impl", "xla"))))
-      'scaling-decay_replay_impl-xla'
+      'replay_impl-xla'
     """
     parts = [f"{k.rpartition('.')[2]}-{v}" for k, v in arm.static]
     return "_".join(parts)
@@ -242,7 +234,7 @@ class Program:
 
 
 def programs(config: AcerConfig, arms: Sequence[Arm]) -> list[Program]:
-    """The arms grouped by their static overrides, the base program first.
+    """The arms grouped by their ``replay_impl``, the base program first.
 
     Raises:
       ValueError: a repeated arm name, or an arm the config refuses (named).
@@ -264,14 +256,8 @@ def programs(config: AcerConfig, arms: Sequence[Arm]) -> list[Program]:
 
 
 def static_key(config: AcerConfig) -> tuple:
-    """What fixes a config's program among the options an arm may change."""
-    hp = config.hparams
-    options = tuple(
-        (name, f, getattr(getattr(hp, name), f))
-        for name in _MODULES
-        for f in STATIC_FIXED_POINT
-    )
-    return (*options, ("replay_impl", config.replay_impl))
+    """What fixes a config's program among the settings an arm may change."""
+    return (("replay_impl", config.replay_impl),)
 
 
 def learner_batch(
@@ -280,18 +266,18 @@ def learner_batch(
     """The arms' learners as one batch: ``(hparams [B], names, seed_of)``.
 
     Arm-major: the ``seeds`` learners of the first arm (seeds 0, 1, …), then
-    the next arm's. Every arm must run under ``config``'s static options
+    the next arm's. Every arm must run under ``config``'s ``replay_impl``
     (one program; see :func:`programs`).
 
     Raises:
-      ValueError: an arm whose static overrides differ from ``config``'s.
+      ValueError: an arm whose ``replay_impl`` differs from ``config``'s.
     """
     settings, names, seed_of = [], [], []
     for arm in arms:
         arm_config, hp = apply_arm(config, arm)
         if static_key(arm_config) != static_key(config):
             raise ValueError(
-                f"arm {arm.name!r} changes a static option ({dict(arm.static)}):"
+                f"arm {arm.name!r} changes the program ({dict(arm.static)}):"
                 " it needs its own program (acerjax.experiment.ablation.programs;"
                 " experiments/octopus_study.py runs each in turn)"
             )

@@ -286,9 +286,8 @@ def with_grid(spec, path: str):
     static = [a.name for a in arms if a.static]
     if static:
         raise ValueError(
-            f"arms {static} change static options (scaling, hbar_floor, increment,"
-            " replay_impl): one sweep is one program; experiments/octopus_study.py"
-            " runs such a grid as several"
+            f"arms {static} change replay_impl: one sweep is one program;"
+            " experiments/octopus_study.py runs such a grid as several"
         )
     return dataclasses.replace(spec, arms=tuple(arms))
 

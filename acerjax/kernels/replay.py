@@ -72,7 +72,7 @@ HYPER_FIELDS = (
 ) + tuple(
     f"{net}_{f}" for net in ("actor", "critic") for f in rm.FixedPointLeaves._fields
 )
-NUM_HYPER_SLOTS = 32
+NUM_HYPER_SLOTS = 64
 META_FIELDS = ("oldest", "size", "num_replays", "unused")
 
 
@@ -97,8 +97,6 @@ class FusedReplaySpec:
       capacity: N, rows of each learner's database.
       num_steps: S, replay steps drawn per environment step (comp_steps).
       block_rows: R, window rows evaluated together (a power of two).
-      scaling, hbar_floor, increment: the fixed-point module's static options
-        (``acerjax.optim.fixed_point``).
       num_warps: Triton warps per program.
     """
 
@@ -112,9 +110,6 @@ class FusedReplaySpec:
     capacity: int
     num_steps: int
     block_rows: int = 8
-    scaling: str = "max"
-    hbar_floor: str = "sq_norm"
-    increment: str = "rel"
     num_warps: int = 4
 
     def __post_init__(self):
@@ -141,15 +136,6 @@ class FusedReplaySpec:
             raise ValueError(
                 f"activation must be tanh or logistic: {self.activation!r}"
             )
-        for name, allowed in (
-            ("scaling", ("max", "decay", "current")),
-            ("hbar_floor", ("sq_norm", "scaled")),
-            ("increment", ("rel", "exp")),
-        ):
-            if getattr(self, name) not in allowed:
-                raise ValueError(
-                    f"{name} must be one of {allowed}: {getattr(self, name)!r}"
-                )
 
     # --- padded sizes ----------------------------------------------------
     @property
@@ -246,9 +232,6 @@ def _kernel(spec: FusedReplaySpec, *refs):
     obs_size, out_size = spec.observation_size, spec.action_size
     cols = spec.columns()
     act = spec.activation
-    options = dict(
-        scaling=spec.scaling, hbar_floor=spec.hbar_floor, increment=spec.increment
-    )
 
     def hyper(name):
         return hyper_ref[HYPER_FIELDS.index(name)]
@@ -421,7 +404,6 @@ def _kernel(spec: FusedReplaySpec, *refs):
             fp_hp[0],
             hyper("actor_step_size"),
             use_fp,
-            **options,
         )
         # --- critic: z at ν and ν* with the updated actor θ′.
         hidden_anchor, d_anchor = critic_outputs(critic.anchor, sample)
@@ -437,7 +419,6 @@ def _kernel(spec: FusedReplaySpec, *refs):
             fp_hp[1],
             hyper("critic_step_size"),
             use_fp,
-            **options,
         )
         return actor, critic
 
@@ -495,7 +476,7 @@ def fused_replay(
       meta: ``[L, 4]`` int32: oldest row, size, ν (replay steps to run), 0.
       offsets: ``[L, S]`` int32, the logical index i of each replay step.
       truncations: ``[L, S]`` int32, its K (clipped at k_max).
-      hyper: ``[L, 32]`` float32, the numeric leaves named by
+      hyper: ``[L, 64]`` float32, the numeric leaves named by
         :data:`HYPER_FIELDS` (rest zero).
       interpret: run in Pallas interpret mode (any backend).
 

@@ -38,7 +38,6 @@ from acerjax.kernels.replay import (
 from acerjax.optim.fixed_point import FixedPointState
 
 _INT_SCALARS = ("count", "num_periods", "num_halvings")
-_OPTIONS = ("scaling", "hbar_floor", "increment")
 
 
 def make_spec(
@@ -48,7 +47,6 @@ def make_spec(
     k_max: int,
     capacity: int,
     num_steps: int,
-    hparams: AcerHParams,
     block_rows: int = 8,
     num_warps: int | None = None,
 ) -> FusedReplaySpec:
@@ -75,21 +73,8 @@ def make_spec(
         capacity=capacity,
         num_steps=num_steps,
         block_rows=block_rows,
-        **fixed_point_options(hparams),
         num_warps=num_warps,
     )
-
-
-def fixed_point_options(hparams: AcerHParams) -> dict[str, str]:
-    """The fixed-point modules' static options (one set: the kernel's rule)."""
-    actor = {k: getattr(hparams.actor_fixed_point, k) for k in _OPTIONS}
-    critic = {k: getattr(hparams.critic_fixed_point, k) for k in _OPTIONS}
-    if actor != critic:
-        raise ValueError(
-            "the fused replay kernel needs the same static fixed-point options"
-            f" for actor and critic, got {actor} and {critic}"
-        )
-    return actor
 
 
 def _pad(x: jax.Array, shape: tuple[int, ...]) -> jax.Array:
@@ -201,9 +186,16 @@ def unpack_agent(
 
 
 def hyper_vector(hparams: AcerHParams) -> jax.Array:
-    """One learner's numeric leaves in :data:`HYPER_FIELDS` order, ``[32]`` f32."""
+    """One learner's numeric leaves in :data:`HYPER_FIELDS` order, ``[64]`` f32.
+
+    The fixed-point options go in as their codes: each learner (and each of
+    its two networks) has its own.
+    """
     values = {name: getattr(hparams, name) for name in HYPER_FIELDS[:10]}
-    fps = (("actor", hparams.actor_fixed_point), ("critic", hparams.critic_fixed_point))
+    fps = (
+        ("actor", hparams.actor_fixed_point.coded()),
+        ("critic", hparams.critic_fixed_point.coded()),
+    )
     for net, fp in fps:
         for field in rm.FixedPointLeaves._fields:
             values[f"{net}_{field}"] = getattr(fp, field)

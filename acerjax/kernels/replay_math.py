@@ -25,6 +25,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from acerjax.optim.fixed_point import period_end_scale
+
 _HIGHEST = jax.lax.Precision.HIGHEST
 _TINY = float(jnp.finfo(jnp.float32).tiny)
 _INF = float("inf")
@@ -74,6 +76,9 @@ class FixedPointLeaves(NamedTuple):
     period_growth: jax.Array
     eps: jax.Array
     min_step_size: jax.Array
+    scaling: jax.Array  # the options' codes (acerjax.optim.OPTION_CHOICES)
+    hbar_floor: jax.Array
+    increment: jax.Array
 
 
 class NetState(NamedTuple):
@@ -242,10 +247,6 @@ def fixed_point_update(
     grads: Perceptron,
     grads_at_anchor: Perceptron,
     hp: FixedPointLeaves,
-    *,
-    scaling: str,
-    hbar_floor: str,
-    increment: str,
 ) -> tuple[Perceptron, NetState]:
     """FP_LOOP(g*, g): ``acerjax.optim.fixed_point_step`` on padded tiles.
 
@@ -279,17 +280,16 @@ def fixed_point_update(
 
     c = cross / (s_sq * (1.0 + hp.eps) + _TINY)
     delta = s_sq * (hp.alpha0 - (1.0 - c) * (1.0 - c))
-    floor = s_sq if hbar_floor == "sq_norm" else s_sq / (1.0 - hp.alpha1)
-    hbar = jnp.maximum(s.scale, floor)
-    ratio = delta / jnp.maximum(hbar, _TINY)
-    factor = 1.0 + ratio if increment == "rel" else jnp.exp(ratio)
+    factor, new_hbar = period_end_scale(
+        s_sq,
+        delta,
+        s.scale,
+        hp.alpha1,
+        scaling=hp.scaling,
+        hbar_floor=hp.hbar_floor,
+        increment=hp.increment,
+    )
     s_scaled = s_sq / (1.0 - hp.alpha1)
-    if scaling == "max":
-        new_hbar = jnp.maximum(hbar, s_scaled)
-    elif scaling == "decay":
-        new_hbar = jnp.maximum(hp.alpha1 * hbar, s_scaled)
-    else:  # "current"
-        new_hbar = s_scaled
 
     bad_factor = end & ~(factor > 0)
     halve = unstable | bad_factor
@@ -338,7 +338,6 @@ def step_rule(
     hp: FixedPointLeaves,
     step_size: jax.Array,
     use_fixed_point: jax.Array,
-    **options: str,
 ) -> NetState:
     """Fixed point (Alg. 4) or θ − βg (Alg. 2), chosen by ``use_fixed_point``.
 
@@ -346,7 +345,7 @@ def step_rule(
     parameters are θ + (θ_next − θ) (optax's ``apply_updates`` of the
     transform's update); a constant learner keeps its fixed-point state.
     """
-    next_point, fp = fixed_point_update(net, grads, grads_at_anchor, hp, **options)
+    next_point, fp = fixed_point_update(net, grads, grads_at_anchor, hp)
     fp_params = _map(lambda p, n: p + (n - p), net.params, next_point)
     sgd_params = _map(lambda p, g: p - step_size * g, net.params, grads)
 

@@ -42,6 +42,12 @@ Increment = Literal["rel", "exp"]
 _SCALINGS = ("max", "decay", "current")
 _HBAR_FLOORS = ("sq_norm", "scaled")
 _INCREMENTS = ("rel", "exp")
+OPTION_CHOICES = {
+    "scaling": _SCALINGS,
+    "hbar_floor": _HBAR_FLOORS,
+    "increment": _INCREMENTS,
+}
+"""The reconstructed options and their choices; a choice's code is its index."""
 _TINY = float(jnp.finfo(jnp.float32).tiny)
 
 
@@ -74,9 +80,14 @@ class FixedPointState(NamedTuple):
 class FixedPointHyperParams:
     """Hyperparameters of the fixed-point method.
 
-    Numeric fields are pytree leaves (they may be JAX arrays, e.g. ``vmap``-ed
-    over learners); option strings are static. Field meanings: see
-    :func:`fixed_point`.
+    Every field is a pytree leaf: a numeric field may be a JAX array (e.g.
+    ``vmap``-ed over learners). An option (``scaling``, ``hbar_floor``,
+    ``increment``) is a choice's name, which picks its formula when the
+    update is traced, or its code, the index in :data:`OPTION_CHOICES`
+    (:meth:`coded`), which may be an array too: each learner of a batch then
+    has its own choice, made by selects, so learners with different choices
+    share one compiled program. Both give the same bits. Field meanings:
+    see :func:`fixed_point`.
     """
 
     alpha0: jax.typing.ArrayLike = 0.2
@@ -89,9 +100,19 @@ class FixedPointHyperParams:
     period_growth: jax.typing.ArrayLike = 1.5
     eps: jax.typing.ArrayLike = 1e-12
     min_step_size: jax.typing.ArrayLike = 1e-12
-    scaling: Scaling = struct.field(pytree_node=False, default="max")
-    hbar_floor: HbarFloor = struct.field(pytree_node=False, default="sq_norm")
-    increment: Increment = struct.field(pytree_node=False, default="rel")
+    scaling: Scaling | jax.typing.ArrayLike = "max"
+    hbar_floor: HbarFloor | jax.typing.ArrayLike = "sq_norm"
+    increment: Increment | jax.typing.ArrayLike = "rel"
+
+    def coded(self) -> FixedPointHyperParams:
+        """A copy whose options are codes (float32 scalars), not names."""
+        return self.replace(
+            **{
+                name: jnp.float32(OPTION_CHOICES[name].index(value))
+                for name in OPTION_CHOICES
+                if isinstance(value := getattr(self, name), str)
+            }
+        )
 
 
 DEFAULT_HYPERPARAMS = FixedPointHyperParams()  # the paper's values (actor α₀)
@@ -129,14 +150,17 @@ def check_hyperparams(hp: FixedPointHyperParams) -> None:
                     " cannot fire; see docs/fixed_point.md §2)"
                 )
             raise ValueError(f"{name} must be {what}, got {value!r}{extra}")
-    for name, allowed in (
-        ("scaling", _SCALINGS),
-        ("hbar_floor", _HBAR_FLOORS),
-        ("increment", _INCREMENTS),
-    ):
-        if getattr(hp, name) not in allowed:
+    for name, allowed in OPTION_CHOICES.items():
+        value = getattr(hp, name)
+        if isinstance(value, str):
+            ok = value in allowed
+        else:  # a code: concrete ones must index a choice
+            ok = not _concrete(value) or (
+                float(value).is_integer() and 0 <= value < len(allowed)
+            )
+        if not ok:
             raise ValueError(
-                f"{name} must be one of {allowed}, got {getattr(hp, name)!r}"
+                f"{name} must be one of {allowed} (or its index), got {value!r}"
             )
 
 
@@ -156,6 +180,63 @@ def _where(pred: jax.Array, on_true: Any, on_false: Any) -> jax.Array:
 
 def _zeros_acc(params: Any) -> Any:
     return jax.tree.map(lambda p: jnp.zeros(p.shape, acc_dtype(p.dtype)), params)
+
+
+def _choose(name: str, option: Any, branches: tuple) -> Any:
+    """``branches[i]`` for the choice of index i of option ``name``.
+
+    A name picks its branch now (only that formula is traced); a code, the
+    choice's index (an array, maybe traced), picks it with selects: every
+    branch is computed and the result is bitwise the picked branch's.
+    """
+    if isinstance(option, str):
+        return branches[OPTION_CHOICES[name].index(option)]
+    code = jnp.asarray(option)
+    out = branches[-1]
+    for i in range(len(branches) - 2, -1, -1):
+        out = _where(code == i, branches[i], out)
+    return out
+
+
+def period_end_scale(
+    s_sq: jax.Array,
+    delta: jax.Array,
+    scale: jax.Array,
+    alpha1: jax.Array,
+    *,
+    scaling: Any,
+    hbar_floor: Any,
+    increment: Any,
+) -> tuple[jax.Array, jax.Array]:
+    """Lines 24–26 [reconstructed]: the step-size factor and the new h̄.
+
+    Args:
+      s_sq: ‖G*‖² at the period's end.
+      delta: Δ of eqs. 15–16.
+      scale: h̄ so far (0 before the first period end).
+      alpha1: α₁.
+      scaling, hbar_floor, increment: the options, names or codes
+        (:class:`FixedPointHyperParams`).
+
+    Returns:
+      ``(factor, new_scale)``: β is multiplied by ``factor`` at a period end
+      and h̄ becomes ``new_scale``. Scalars only: the fused replay kernel
+      (:mod:`acerjax.kernels.replay_math`) calls it too.
+    """
+    tiny = jnp.asarray(_TINY, STAT_DTYPE)
+    s_scaled = s_sq / (1.0 - alpha1)
+    # Line 24: keep h̄ from being tiny (h̄ = 0 before any end).
+    hbar = jnp.maximum(scale, _choose("hbar_floor", hbar_floor, (s_sq, s_scaled)))
+    # Line 25: a relative increment scaled by h̄.
+    ratio = delta / jnp.maximum(hbar, tiny)
+    factor = _choose("increment", increment, (1.0 + ratio, jnp.exp(ratio)))
+    # Line 26 (and its annealing variants).
+    new_scale = _choose(
+        "scaling",
+        scaling,
+        (jnp.maximum(hbar, s_scaled), jnp.maximum(alpha1 * hbar, s_scaled), s_scaled),
+    )
+    return factor, new_scale
 
 
 def fixed_point_init(
@@ -287,20 +368,16 @@ def fixed_point_step(
     # Eqs. 15-16: Δ = α₀S − ‖G* − proj(G, G*)‖² = S (α₀ − (1 − c)²), c = G*ᵀG/S.
     c = cross / (s_sq * (1.0 + _f32(hp.eps)) + tiny)
     delta = s_sq * (a0 - jnp.square(1.0 - c))
-    # Line 24 [reconstructed]: keep h̄ from being tiny (h̄ = 0 before any end).
-    floor = s_sq if hp.hbar_floor == "sq_norm" else s_sq / (1.0 - a1)
-    hbar = jnp.maximum(state.scale, floor)
-    # Line 25 [reconstructed]: a relative increment scaled by h̄.
-    ratio = delta / jnp.maximum(hbar, tiny)
-    factor = 1.0 + ratio if hp.increment == "rel" else jnp.exp(ratio)
-    # Line 26 (and its annealing variants).
+    factor, new_hbar = period_end_scale(
+        s_sq,
+        delta,
+        state.scale,
+        a1,
+        scaling=hp.scaling,
+        hbar_floor=hp.hbar_floor,
+        increment=hp.increment,
+    )
     s_scaled = s_sq / (1.0 - a1)
-    if hp.scaling == "max":
-        new_hbar = jnp.maximum(hbar, s_scaled)
-    elif hp.scaling == "decay":
-        new_hbar = jnp.maximum(a1 * hbar, s_scaled)
-    else:  # "current"
-        new_hbar = s_scaled
 
     bad_factor = end & ~(factor > 0)  # treated as an instability
     halve = unstable | bad_factor

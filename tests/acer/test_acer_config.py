@@ -88,7 +88,8 @@ def test_batched_fixed_point_error_names_the_field():
         actor_fixed_point=FixedPointHyperParams(alpha0=jnp.array([0.2, -0.2]))
     )
     with pytest.raises(ValueError, match="actor_fixed_point.alpha0"):
-        validate_hparams(cfg, jax.tree.map(lambda x: jnp.broadcast_to(x, (2,)), hp))
+        batch = jax.tree.map(lambda x: jnp.broadcast_to(x, (2,)), hp.coded())
+        validate_hparams(cfg, batch)
 
 
 def test_batched_hparam_error_and_shape_mismatch():

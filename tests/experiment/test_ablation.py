@@ -104,43 +104,27 @@ def test_a_bad_grid_is_refused_naming_the_entry(data, message):
     assert message in str(err.value)
 
 
-def test_static_options_split_the_grid_into_programs(config):
+def test_only_the_replay_impl_splits_the_grid_into_programs(config):
     arms = parse_grid(tomllib.loads(GRID_TOML))
     arms += axis_arms("replay_impl", ["pallas"], seeds=2)
     got = programs(config, arms)
+    names = ["fixed_point", "const_1e-02", "actor.alpha0=0.05", "actor.alpha0=0.4"]
     assert [(p.tag, [a.name for a in p.arms], p.learners) for p in got] == [
-        (
-            "",
-            ["fixed_point", "const_1e-02", "actor.alpha0=0.05", "actor.alpha0=0.4"],
-            14,
-        ),
-        ("scaling-decay", ["decay"], 2),
+        ("", [*names, "decay"], 16),  # an option is a per-learner leaf
         ("replay_impl-pallas", ["replay_impl=pallas"], 2),
     ]
     assert got[0].config is config
-    decay = got[1].config.hparams
-    assert (
-        decay.actor_fixed_point.scaling == decay.critic_fixed_point.scaling == "decay"
-    )
-    assert got[1].config.hparams.actor_fixed_point.k0 == 3  # numeric: per learner
-    assert got[2].config.replay_impl == "pallas"
-    assert got[1].sweep_name("study") == "study-scaling-decay"
+    assert got[1].config.replay_impl == "pallas"
+    assert got[1].sweep_name("study") == "study-replay_impl-pallas"
     with pytest.raises(ValueError, match="arm names repeat"):
         programs(config, [Arm("a"), Arm("a")])
-    # The fused kernel needs one static option for both networks.
+    # A one-sided option goes with either replay.
     one_sided = Arm(
         "x", (("actor_fixed_point.scaling", "decay"), ("replay_impl", "pallas"))
     )
-    with pytest.raises(
-        ValueError, match="arm 'x': replay_impl='pallas' needs the same"
-    ):
-        programs(config, [one_sided])
-    # ... but a one-sided option with the XLA replay is a program of its own.
-    fused = config.replace(replay_impl="pallas")
-    xla = Arm("y", (("actor_fixed_point.scaling", "decay"), ("replay_impl", "xla")))
-    (program,) = programs(fused, [xla])
-    assert program.config.replay_impl == "xla"
-    assert program.config.hparams.critic_fixed_point.scaling == "max"
+    (program,) = programs(config, [one_sided])
+    assert program.config.replay_impl == "pallas"
+    assert program.config.hparams == config.hparams  # options stay per learner
 
 
 def test_learner_batch_holds_each_arms_leaves(config):
@@ -157,16 +141,26 @@ def test_learner_batch_holds_each_arms_leaves(config):
     np.testing.assert_allclose(hp.critic_fixed_point.alpha0, [0.3, 0.3, 0.8, 0.3])
     np.testing.assert_array_equal(hp.use_fixed_point, [True, True, True, False])
     np.testing.assert_allclose(hp.actor_step_size[3], 0.01)
-    with pytest.raises(ValueError, match="needs its own program"):
-        learner_batch(config, [Arm("d", (("fixed_point.scaling", "decay"),))])
+    with pytest.raises(ValueError, match="changes the program"):
+        learner_batch(config, [Arm("x", (("replay_impl", "pallas"),))])
+    # Options are codes per learner and per network (max 0, decay 1, ...).
+    mixed = [
+        Arm("decay", (("fixed_point.scaling", "decay"),), seeds=1),
+        Arm("exp", (("critic_fixed_point.increment", "exp"),), seeds=2),
+    ]
+    hp, _, _ = learner_batch(config, mixed)
+    np.testing.assert_array_equal(hp.actor_fixed_point.scaling, [1, 0, 0])
+    np.testing.assert_array_equal(hp.critic_fixed_point.scaling, [1, 0, 0])
+    np.testing.assert_array_equal(hp.critic_fixed_point.increment, [0, 1, 1])
+    np.testing.assert_array_equal(hp.actor_fixed_point.increment, [0, 0, 0])
     _, one = apply_arm(config, arms[1])
     assert float(one.critic_fixed_point.alpha0) == 0.8
     assert float(one.actor_fixed_point.alpha0) == 0.2
 
 
 def test_a_sweep_refuses_static_arms_and_names_of_its_paper_grid(config):
-    static = (Arm("d", (("fixed_point.hbar_floor", "scaled"),)),)
-    with pytest.raises(ValueError, match="needs its own program"):
+    static = (Arm("d", (("replay_impl", "pallas"),)),)
+    with pytest.raises(ValueError, match="changes the program"):
         SweepSpec("t", config, (), episodes=None, arms=static)
     with pytest.raises(
         ValueError, match=r"repeat settings of the paper grid: \['fixed_point'\]"
@@ -272,12 +266,12 @@ def test_the_cli_takes_a_grid_file_with_seeds_from_the_flags(tmp_path, capsys):
     ]
     # The script's own grid stays.
     assert spec.seeds == 3 and spec.constants == plain.constants
-    # A static option is one program per value: the plain CLI refuses it.
-    grid.write_text('[[axis]]\nkey = "fixed_point.scaling"\nvalues = ["decay"]\n')
+    # Another replay is another program: the plain CLI refuses it.
+    grid.write_text('[[axis]]\nkey = "replay_impl"\nvalues = ["xla"]\n')
     with pytest.raises(SystemExit):
         script.parse(["--grid", str(grid)])
     err = capsys.readouterr().err
-    assert "argument --grid: arms ['scaling=decay'] change static options" in err
+    assert "argument --grid: arms ['replay_impl=xla'] change replay_impl" in err
     with pytest.raises(SystemExit):
         script.parse(["--grid", str(tmp_path / "missing.toml")])
     assert "argument --grid:" in capsys.readouterr().err

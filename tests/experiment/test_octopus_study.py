@@ -42,28 +42,23 @@ def test_the_paper_plan_is_the_issues_design(study, tmp_path, capsys):
     scaling.write_text(json.dumps(SCALING))
     assert study.main(["--size", "paper", "--plan", "--scaling", str(scaling)]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[-2] == "6 programs, 490 learners"
-    # One program for every numeric arm (settings × 30, choices × 20, α₀ × 10),
-    # then the other replay and one per static option, each bounded by its
-    # 120 000 steps at the interpolated cost: 380 learners are past the rows,
-    # 3 + (380 − 51) / 50 = 9.58 ms; 30 xla learners 4 + 29 / 10 = 6.9 ms.
+    assert lines[-2] == "2 programs, 490 learners"
+    # One program for every arm but the other replay's (settings × 30,
+    # choices × 20, α₀ × 10), then the other replay, each bounded by its
+    # 120 000 steps at the interpolated cost: 460 learners are past the rows,
+    # 3 + (460 − 51) / 50 = 11.18 ms; 30 xla learners 4 + 29 / 10 = 6.9 ms.
     assert lines[0] == (
-        "octopus_study: 380 learners, replay pallas, at most 19.2 min"
-        " (9.58 ms × 120000 steps)"
+        "octopus_study: 460 learners, replay pallas, at most 22.4 min"
+        " (11.18 ms × 120000 steps)"
     )
     heads = [line.split(",")[0] for line in lines if not line.startswith(" ")]
-    assert heads[1:6] == [
-        "octopus_study-replay_impl-xla: 30 learners",
-        "octopus_study-scaling-decay: 20 learners",
-        "octopus_study-scaling-current: 20 learners",
-        "octopus_study-hbar_floor-scaled: 20 learners",
-        "octopus_study-increment-exp: 20 learners",
-    ]
+    assert heads[1] == "octopus_study-replay_impl-xla: 30 learners"
     xla = next(line for line in lines if line.startswith(heads[1]))
     assert xla.endswith("at most 13.8 min (6.90 ms × 120000 steps)")
     assert lines[-1] == (
-        "at most 52.0 min of chunks on made-up (2026-12-21), compiles apart"
+        "at most 36.2 min of chunks on made-up (2026-12-21), compiles apart"
     )
+    assert "  scaling=decay                 20 seeds  (scaling)" in lines
     assert "  const_1e-04                   30 seeds  (settings)" in lines
     assert "  critic.alpha0=0.8             10 seeds  (alpha0_critic)" in lines
     assert study.ms_per_step(SCALING, "pallas", 26) == 2.5  # interpolated
@@ -132,9 +127,25 @@ def test_a_call_past_its_deadline_starts_no_program(study, tmp_path, capsys):
     argv = ["--size", "tiny", "--out", str(tmp_path), "--deadline", "0"]
     assert study.main([*argv, "--export", str(tmp_path / "export")]) == 3
     out = capsys.readouterr().out
-    assert "not finished: ['octopus_study', 'octopus_study-hbar_floor-scaled']" in out
+    assert "not finished: ['octopus_study']" in out
     assert not list(tmp_path.glob("*_curves.csv"))
     assert (tmp_path / "export" / "study.json").exists()
+
+
+def test_programs_picks_what_a_call_runs(study, tmp_path, capsys, monkeypatch):
+    import acerjax.experiment.sweep as sweep
+
+    ran = []
+    monkeypatch.setattr(sweep, "run_sweep", lambda spec, *a, **k: ran.append(spec))
+    argv = ["--size", "tiny", "--questions", "k0", "replay", "--out", str(tmp_path)]
+    other = "octopus_study-replay_impl-pallas"
+    assert study.main([*argv, "--programs", other]) == 3
+    assert [s.name for s in ran] == [other]
+    assert f"not finished: ['octopus_study', '{other}']" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as err:
+        study.main([*argv, "--programs", "octopus_study-k0"])
+    assert err.value.code == 2
+    assert "--programs: no program ['octopus_study-k0']" in capsys.readouterr().err
 
 
 def test_another_design_in_the_same_folder_is_refused(study, tiny_run, capsys):

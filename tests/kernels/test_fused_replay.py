@@ -63,8 +63,14 @@ def _problem(discrete: bool, flat: bool):
 
 
 def _hparams(discrete: bool):
-    """Three learners: fixed point, constant, fixed point with long windows."""
-    base = jax.tree.map(lambda x: jnp.full(3, x, jnp.float32), AcerHParams())
+    """Three learners: fixed point, constant, fixed point with long windows.
+
+    Each learner's networks have their own fixed-point options (codes, as
+    a study's arms have): learner 0 the defaults, learner 2 an actor with
+    ``scaling="decay"``, ``increment="exp"`` and a critic with
+    ``scaling="current"``, ``hbar_floor="scaled"``.
+    """
+    base = jax.tree.map(lambda x: jnp.full(3, x, jnp.float32), AcerHParams().coded())
     return canonicalize_hparams(
         base.replace(
             gamma=jnp.array([0.9, 0.95, 0.99]),
@@ -75,10 +81,14 @@ def _hparams(discrete: bool):
             actor_step_size=jnp.array([1e-2, 3e-2, 1e-2]),
             critic_step_size=jnp.array([2e-2, 5e-2, 1e-2]),
             actor_fixed_point=base.actor_fixed_point.replace(
-                initial_step_size=jnp.array([0.1, 0.1, 0.05])
+                initial_step_size=jnp.array([0.1, 0.1, 0.05]),
+                scaling=jnp.array([0.0, 0.0, 1.0]),
+                increment=jnp.array([0.0, 1.0, 1.0]),
             ),
             critic_fixed_point=base.critic_fixed_point.replace(
-                initial_step_size=jnp.array([0.1, 0.1, 0.05])
+                initial_step_size=jnp.array([0.1, 0.1, 0.05]),
+                scaling=jnp.array([0.0, 2.0, 2.0]),
+                hbar_floor=jnp.array([0.0, 1.0, 1.0]),
             ),
             temperature=jnp.full(3, 2.0),
             sigma=jnp.full(3, 0.7),
@@ -158,7 +168,6 @@ def _fused(discrete: bool, flat: bool):
         k_max=K_MAX,
         capacity=CAPACITY,
         num_steps=STEPS,
-        hparams=_hparams(discrete),
         block_rows=block_rows,
     )
 
@@ -263,7 +272,6 @@ def test_unbatched_drop_in_under_vmap_is_the_batched_call():
         k_max=K_MAX,
         capacity=CAPACITY,
         num_steps=STEPS,
-        hparams=_hparams(True),
         block_rows=2,
     )
 

@@ -30,7 +30,7 @@ def test_pack_then_unpack_is_the_identity():
         for x, k in zip(leaves, keys, strict=True)
     ]
     agent = jax.tree.unflatten(treedef, leaves)
-    spec = make_spec(nets, policy, k_max=4, capacity=8, num_steps=2, hparams=hp)
+    spec = make_spec(nets, policy, k_max=4, capacity=8, num_steps=2)
     fused = jax.jit(lambda a: pack_agent(spec, nets, a))(agent)
     # Padded to powers of two: [4 points, 8, 8] for the actor's W₁ (5 × 6).
     assert fused.actor.w1.shape == (4, 8, 8) and fused.critic.w2.shape == (4, 1, 16)

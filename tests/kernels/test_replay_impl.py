@@ -61,7 +61,7 @@ def _config(**changes) -> AcerConfig:
 
 
 def _batch() -> AcerHParams:
-    base = jax.tree.map(lambda x: jnp.stack([x, x]), _config().hparams)
+    base = jax.tree.map(lambda x: jnp.stack([x, x]), _config().hparams.coded())
     return base.replace(
         use_fixed_point=jnp.array([True, False]),
         actor_step_size=jnp.array([1e-2, 5e-2]),
@@ -135,12 +135,13 @@ def test_pallas_refuses_optax_step_rules(rule):
     assert _config(step_rule=rule).effective_replay_impl == "xla"  # XLA takes it
 
 
-def test_pallas_refuses_different_fixed_point_options():
+def test_pallas_takes_different_fixed_point_options_per_network():
+    # The options are per-learner codes in the kernel: any mix is accepted
+    # (tests/kernels/test_fused_replay.py checks the arithmetic).
     hparams = AcerHParams(
         rho=0.5, critic_fixed_point=FixedPointHyperParams(alpha0=0.3, scaling="decay")
     )
-    with pytest.raises(ValueError, match="critic_fixed_point.scaling='decay'"):
-        _config(replay_impl="pallas", hparams=hparams)
+    assert _config(replay_impl="pallas", hparams=hparams).replay_impl == "pallas"
 
 
 def test_kernel_exports_are_lazy():
