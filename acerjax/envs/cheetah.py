@@ -178,6 +178,9 @@ class HalfCheetah(Environment[HalfCheetahState, HalfCheetahParams]):
         physics (to 3e-11 per step), while ``solver_iterations=1`` changes
         the physics and can blow up (``docs/bench_cheetah_solver.md``).
       backend: ``"auto"``, ``"jax"``, ``"warp"`` or ``"c"`` (module docstring).
+      c_threads: threads of the C engine (``CEngine(threads=...)``): more than
+        1 steps a batch's environments in parallel, with the same results bit
+        for bit. MJX backends ignore it.
 
     Example:
       >>> env = HalfCheetah.from_time_scale("paper", backend="jax")
@@ -198,18 +201,22 @@ class HalfCheetah(Environment[HalfCheetahState, HalfCheetahParams]):
         solver_iterations: int | None = None,
         ls_iterations: int | None = None,
         backend: str = "auto",
+        c_threads: int = 1,
     ):
         _check_positive_int("frame_skip", frame_skip, optional=False)
         _check_positive_int("max_steps", max_steps, optional=False)
         _check_positive_int("solver_iterations", solver_iterations, optional=True)
         _check_positive_int("ls_iterations", ls_iterations, optional=True)
+        _check_positive_int("c_threads", c_threads, optional=False)
         self._backend = resolve_backend(backend)
         self._frame_skip = frame_skip
         self._max_steps = max_steps
         self._mj_model = load_model(solver_iterations, ls_iterations)
         if self._backend == "c":
-            self._physics = CEngine(self._mj_model, frame_skip).step
+            self._c_engine = CEngine(self._mj_model, frame_skip, threads=c_threads)
+            self._physics = self._c_engine.step
         else:
+            self._c_engine = None
             self._physics = self._make_mjx_physics(self._backend)
 
     @classmethod
@@ -252,6 +259,11 @@ class HalfCheetah(Environment[HalfCheetahState, HalfCheetahParams]):
     def mj_model(self) -> mujoco.MjModel:
         """The compiled MuJoCo model (with the solver settings applied)."""
         return self._mj_model
+
+    @property
+    def c_engine(self) -> CEngine | None:
+        """The C engine of ``backend="c"`` (its host step, threads); else None."""
+        return self._c_engine
 
     @property
     def backend(self) -> str:
