@@ -2,12 +2,15 @@
 
 For each physics backend (``jax``: MJX's JAX implementation; ``warp``: MJX's
 MuJoCo Warp implementation, GPU only; ``c``: MuJoCo's C engine through
-``jax.pure_callback``) and constraint-solver setting (``opt.iterations``,
-``opt.ls_iterations``):
+``jax.pure_callback``; ``c_threads``: the same on ``--threads`` threads) and
+constraint-solver setting (``opt.iterations``, ``opt.ls_iterations``):
 
 * **speed**: time per batched control step and per MuJoCo step (a control
-  step is ``frame_skip`` of them) at several batch sizes, ``T`` steps run by
-  ``lax.scan`` inside one ``jit`` (compile time reported apart);
+  step is ``frame_skip`` of them) at several batch sizes, end to end: ``T``
+  steps of uniform random actions run by ``lax.scan`` inside one ``jit``
+  (compile time reported apart), so on a GPU the C engine's copies to the
+  host and back are counted. For the C engine also ``host_step_ms``, its
+  host function alone (NumPy in and out), which leaves those copies out;
 * **fidelity** against the same backend's default solver (4 iterations, 50
   line-search steps) on the same random action sequences from the same
   initial states: the episode return and reward per step (so blow-ups show),
@@ -27,7 +30,11 @@ Usage (CPU: MJX against the C engine at the paper's time scale)::
     python experiments/bench_cheetah_solver.py --backends jax c \\
         --settings default 4,8 --batches 1 10 50 --steps 50 --episodes 0
 
-GPU: ``scripts/gpu_cheetah_bench.sh`` (both XLA command-buffer settings).
+GPU: ``scripts/gpu_cheetah_bench.sh`` (both XLA command-buffer settings);
+the C engine on the host's cores against MJX::
+
+    python experiments/bench_cheetah_solver.py --backends c_threads c jax \
+        --threads 16 --settings 1,4 default --batches 1 10 50 256 --episodes 0
 """
 
 from __future__ import annotations
@@ -36,6 +43,7 @@ import argparse
 import datetime
 import importlib.util
 import json
+import os
 import platform
 import time
 
@@ -59,11 +67,13 @@ def parse_setting(text: str) -> tuple[int | None, int | None]:
 
 def make_env(args: argparse.Namespace, backend: str, setting: str) -> HalfCheetah:
     iterations, ls = parse_setting(setting)
+    threads = args.threads if backend == "c_threads" else 1
     return HalfCheetah.from_time_scale(
         args.time_scale,
         solver_iterations=iterations,
         ls_iterations=ls,
-        backend=backend,
+        backend="c" if backend == "c_threads" else backend,
+        c_threads=threads,
     )
 
 
@@ -100,11 +110,34 @@ def time_setting(env: HalfCheetah, batch: int, steps: int, repeats: int) -> dict
         jax.block_until_ready(rollout(keys, state, actions))
         best = min(best, time.perf_counter() - t0)
     step_ms = 1e3 * best / steps
-    return {
+    row = {
         "compile_s": compile_s,
         "step_ms": step_ms,
         "mujoco_step_ms": step_ms / env.frame_skip,
     }
+    if env.c_engine is not None:
+        row["host_step_ms"] = time_host_step(env, state, actions, repeats)
+    return row
+
+
+def time_host_step(env: HalfCheetah, state, actions: jax.Array, repeats: int) -> float:
+    """Best-of-``repeats`` ms per control step of the C engine's host function.
+
+    The same states and actions as the scan, NumPy in and out: what the
+    callback costs without the trip from the device and back.
+    """
+    engine = env.c_engine
+    start = tuple(np.asarray(a) for a in (state.qpos, state.qvel, state.qacc_warmstart))
+    ctrls = np.asarray(jnp.clip(actions, -1.0, 1.0))
+    engine.host_step(*start, ctrls[0])  # makes the thread pool, if any
+    best = np.inf
+    for _ in range(repeats):
+        qpos, qvel, warm = start
+        t0 = time.perf_counter()
+        for ctrl in ctrls:
+            qpos, qvel, warm, _ = engine.host_step(qpos, qvel, warm, ctrl)
+        best = min(best, time.perf_counter() - t0)
+    return 1e3 * best / len(ctrls)
 
 
 def make_fidelity(env: HalfCheetah, ref: HalfCheetah):
@@ -201,8 +234,11 @@ def _past_deadline(args: argparse.Namespace, t_start: float) -> bool:
 
 def run_speed(args, results, write, t_start) -> None:
     """Time every (backend, setting) at every batch size, row by row."""
-    print("\nspeed: ms per MuJoCo step [per control step] (compile s)")
-    print(f"{'backend':>8} {'setting':>8} {'B':>4} {'MuJoCo':>9} {'control':>9}")
+    print("\nspeed: ms per MuJoCo step, per control step, C host only (compile s)")
+    print(
+        f"{'backend':>9} {'setting':>8} {'B':>4} {'MuJoCo':>9} {'control':>9} "
+        f"{'host':>9}"
+    )
     for backend in args.backends:
         for setting in args.settings:
             env = make_env(args, backend, setting)
@@ -216,12 +252,15 @@ def run_speed(args, results, write, t_start) -> None:
                 row |= {
                     "iterations": env.solver_iterations,
                     "ls_iterations": env.ls_iterations,
+                    "threads": env.c_engine.threads if env.c_engine else None,
                 }
                 results["speed"].append(row)
                 write()
+                host = row.get("host_step_ms")
                 print(
-                    f"{backend:>8} {setting:>8} {batch:>4} "
+                    f"{backend:>9} {setting:>8} {batch:>4} "
                     f"{row['mujoco_step_ms']:9.4f} {row['step_ms']:9.4f} "
+                    f"{'' if host is None else f'{host:9.4f}':>9} "
                     f"({row['compile_s']:.0f} s)",
                     flush=True,
                 )
@@ -278,15 +317,22 @@ def run_fidelity(args, results, write, t_start) -> None:
     print("\n".join(legend))
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> dict:
+    """Run the benchmark; ``argv`` as on the command line (None: sys.argv)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--time-scale", choices=sorted(TIME_SCALES), default="paper")
     parser.add_argument(
         "--backends",
         nargs="+",
         default=["jax"],
-        choices=("jax", "warp", "c"),
+        choices=("jax", "warp", "c", "c_threads"),
         help="warp is dropped (and noted) where warp-lang is not installed",
+    )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=os.cpu_count(),
+        help="threads of c_threads (default: this machine's cores)",
     )
     parser.add_argument("--settings", nargs="+", default=[DEFAULT, "4,8", "1,4"])
     parser.add_argument(
@@ -309,7 +355,9 @@ def main() -> None:
     parser.add_argument("--label", default="", help="free text kept in the JSON")
     parser.add_argument("--cache", default=".jax_cache", help="'' disables")
     parser.add_argument("--json", default=None, help="write results here")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
+    if args.threads < 1:
+        parser.error(f"--threads must be >= 1, got {args.threads}")
     t_start = time.perf_counter()
     if args.cache:
         # Reruns on the same machine then skip MJX's long compiles.
@@ -339,6 +387,7 @@ def main() -> None:
     if results["skipped"]:
         print("skipped:", "; ".join(results["skipped"]))
     write()
+    return results
 
 
 if __name__ == "__main__":
