@@ -390,6 +390,7 @@ def test_solver_settings(env, fns):
         ({"solver_iterations": 2.0}, "solver_iterations"),
         ({"frame_skip": 0}, "frame_skip"),
         ({"max_steps": True}, "max_steps"),
+        ({"c_threads": 0}, "c_threads"),
     ],
 )
 def test_invalid_settings(kwargs, field):
@@ -422,3 +423,54 @@ def test_under_jit_a_nan_action_is_flagged_as_diverged(env, fns):
     _, state = fns["reset"](jax.random.key(12), params)
     nan = jnp.zeros(6).at[1].set(jnp.nan)
     assert fns["step"](jax.random.key(0), state, nan, params)[5]["diverged"]
+
+
+def _run_batch(env, state, acts):
+    """Every step's outputs of ``jit(vmap(env.step))`` over ``acts [T, B, 6]``."""
+    n = acts.shape[1]
+    params = jax.tree.map(lambda x: jnp.full((n,), x), env.default_params)
+    keys = jax.random.split(jax.random.key(14), n)
+    step = jax.jit(jax.vmap(env.step))
+    outs = []
+    for a in acts:
+        outs.append(step(keys, state, a, params))
+        state = outs[-1][1]
+    return outs
+
+
+def _assert_identical(want, got):
+    for w, g in zip(jax.tree.leaves(want), jax.tree.leaves(got), strict=True):
+        assert np.array_equal(w, g, equal_nan=True)
+
+
+def test_threaded_c_engine_equals_the_loop(c_env, actions):
+    """Six environments on 2 threads == the same stepped one after the other.
+
+    Exactly, every leaf of every step: each state runs the same MuJoCo
+    computation. One environment blows up (NaN from then on, in both).
+    """
+    threaded = HalfCheetah(backend="c", c_threads=2)
+    assert threaded.c_engine.threads == 2 and c_env.c_engine.threads == 1
+    n, t = 6, 4
+    params = jax.tree.map(lambda x: jnp.full((n,), x), c_env.default_params)
+    keys = jax.random.split(jax.random.key(13), n)
+    _, start = jax.jit(jax.vmap(c_env.reset))(keys, params)
+    # Environment 4 blows up on its first step (as in test_diverged_flag).
+    start = start.replace(qvel=start.qvel.at[4, 3].set(1e6))
+    acts = jnp.stack([jnp.roll(actions[:t], i, axis=-1) for i in range(n)], axis=1)
+    got = _run_batch(threaded, start, acts)
+    _assert_identical(_run_batch(c_env, start, acts), got)
+    diverged = np.stack([out[5]["diverged"] for out in got])
+    assert diverged[:, 4].all() and not np.delete(diverged, 4, axis=1).any()
+    # A smaller batch afterwards runs on the first rows of the pool.
+    small = jax.tree.map(lambda x: x[:3], start)
+    _assert_identical(
+        _run_batch(c_env, small, acts[:, :3]),
+        _run_batch(threaded, small, acts[:, :3]),
+    )
+
+
+@pytest.mark.parametrize("threads", [0, -2, True, 2.0, "4"])
+def test_c_engine_threads_must_be_a_positive_int(threads):
+    with pytest.raises(ValueError, match="threads must be a positive int"):
+        cheetah_c_module.CEngine(cheetah_model_module.load_model(), 2, threads=threads)
