@@ -370,6 +370,7 @@ def main(argv: list[str] | None = None) -> dict:
         "jax": jax.__version__,
         "device": f"{device.platform}: {device.device_kind}",
         "host": platform.node(),
+        "cpu_count": os.cpu_count(),
         "time_scale": vars(TIME_SCALES[args.time_scale]),
         "args": vars(args),
     }
