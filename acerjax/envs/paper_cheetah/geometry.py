@@ -21,12 +21,18 @@ def angle_to(a: jax.Array, b: jax.Array) -> jax.Array:
     Picks asin or acos by the quadrant as the C# does (AVector2D.cs:113-149),
     which decides the rounding of the result.
     """
-    l_prod = jnp.sqrt(
-        (a[..., 0] * a[..., 0] + a[..., 1] * a[..., 1])
-        * (b[..., 0] * b[..., 0] + b[..., 1] * b[..., 1])
-    )
-    sin = (a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]) / l_prod
-    cos = (a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]) / l_prod
+    return angle_to_xy(a[..., 0], a[..., 1], b[..., 0], b[..., 1])
+
+
+def angle_to_xy(ax, ay, bx, by):
+    """:func:`angle_to` on the components (any equal shapes), same arithmetic.
+
+    The fused control step calls it on lane vectors, where the last axis
+    cannot be split.
+    """
+    l_prod = jnp.sqrt((ax * ax + ay * ay) * (bx * bx + by * by))
+    sin = (ax * by - ay * bx) / l_prod
+    cos = (ax * bx + ay * by) / l_prod
     acos = jnp.arccos(jnp.clip(cos, -1.0, 1.0))
     asin = jnp.arcsin(jnp.clip(sin, -1.0, 1.0))
     return jnp.where(
