@@ -342,8 +342,8 @@ def _trip(ln: Lanes, env: _Env, c: _Carry) -> _Carry:
     def next_substep():
         return _substep_torques(ln, env, px, py, vx, vy, substep, c.clip_penalty)
 
-    def same_substep():
-        return c.taus, c.clip_penalty, jnp.zeros((), px.dtype)
+    def same_substep():  # (the dt is unused; a branch may not return a literal)
+        return c.taus, c.clip_penalty, c.clip_penalty
 
     taus, clip_penalty, dt_n = lax.cond(new_sub, next_substep, same_substep)
     nns = jnp.where(new_sub, 0, nns)
