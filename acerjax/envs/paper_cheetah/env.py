@@ -45,6 +45,7 @@ from acerjax.envs.paper_cheetah.walker import (
 ACTION_DIM = 6
 CONTROL_DT = 0.02  # s per control step (HalfCheetah.cs externalDiscretization)
 EPISODE_STEPS = 500  # dotRL's EpisodeStepCountLimit (Examples/*.et)
+PHYSICS = ("xla", "pallas")  # the reference port, or the fused control step
 
 X64_MESSAGE = (
     "PaperHalfCheetah simulates in float64 and needs jax_enable_x64: call "
@@ -166,6 +167,12 @@ class PaperHalfCheetah(Environment[PaperCheetahState, PaperCheetahParams]):
 
     Args:
       max_steps: the episode length of :attr:`default_params`.
+      physics: ``"xla"`` (the port's
+        :func:`~acerjax.envs.paper_cheetah.walker.control_step`, the
+        reference) or ``"pallas"`` (the same control step fused into one
+        GPU kernel per batch, :mod:`acerjax.kernels.paper_cheetah_step`; in
+        Pallas interpret mode off a GPU; no derivatives). Same results to
+        rounding; ``docs/paper_cheetah.md`` says when the kernel pays.
 
     Example (``step`` as for any environment; its first trace compiles the
     event-driven physics, about a minute on a CPU):
@@ -182,16 +189,26 @@ class PaperHalfCheetah(Environment[PaperCheetahState, PaperCheetahParams]):
       dotRL ``HalfCheetah.cs``.
     """
 
-    def __init__(self, max_steps: int = EPISODE_STEPS):
+    def __init__(self, max_steps: int = EPISODE_STEPS, physics: str = "xla"):
         if not isinstance(max_steps, int) or isinstance(max_steps, bool):
             raise ValueError(f"max_steps must be an int >= 1, got {max_steps!r}")
         if max_steps < 1:
             raise ValueError(f"max_steps must be an int >= 1, got {max_steps!r}")
+        if physics not in PHYSICS:
+            raise ValueError(f"physics must be one of {PHYSICS}, got {physics!r}")
         require_x64()
         self._max_steps = max_steps
+        self.physics = physics
+        if physics == "pallas":  # imported here: Pallas loads only when chosen
+            from acerjax.kernels.paper_cheetah_step import control_step as step
+        else:
+            step = control_step
+        self._control_step = step
 
     def __repr__(self) -> str:
-        return f"PaperHalfCheetah(max_steps={self._max_steps})"
+        return (
+            f"PaperHalfCheetah(max_steps={self._max_steps}, physics={self.physics!r})"
+        )
 
     @property
     def default_params(self) -> PaperCheetahParams:
@@ -246,7 +263,7 @@ class PaperHalfCheetah(Environment[PaperCheetahState, PaperCheetahParams]):
         require_x64()
         validate_params(params)
         action = jnp.asarray(self.action_space.check(action), jnp.float64)
-        walker, physics = control_step(state.walker, action, params.control)
+        walker, physics = self._control_step(state.walker, action, params.control)
         raw = raw_observation(walker)
         ok = state_ok(raw)
         terms = reward_terms(walker, params.reward)
