@@ -155,6 +155,11 @@ class Lanes:
         """A scratch row as a ``[16]`` vector, 0 on padding."""
         return plgpu.load(self.ref(row, self.lane), mask=self.real, other=0.0)
 
+    def row_next(self, row: str):
+        """A scratch row shifted by one: ``v[j + 1]`` at lane j, 0 from lane 9."""
+        index = jnp.minimum(self.lane + 1, N - 1)
+        return plgpu.load(self.ref(row, index), mask=self.lane + 1 < N, other=0.0)
+
     def at(self, row: str, index):
         """One scalar of a scratch row."""
         return plgpu.load(self.ref(row, index))
@@ -289,6 +294,7 @@ class Solution(NamedTuple):
     """One solve on lanes, with the geometry the trip reuses."""
 
     acc: tuple  # joint accelerations (velocity jumps under impact)
+    acc_next: tuple  # acc[j + 1] at lane j (0 at 9)
     tau_w: jax.Array
     fi_y: jax.Array  # events._fi_y: the vertical force the ground holds
     links: Links
@@ -417,7 +423,20 @@ def solve(ln: Lanes, px, py, vx, vy, cons: Constraints, taus, impact) -> Solutio
 
     def backward(k, nxt):
         j = i32(N - 2) - k
-        out = chain._joint_backward(nxt, _joint_inputs(ln, j))
+        x = _joint_inputs(ln, j)
+        m, *_, led, led_1, act, act_1 = x
+        # Only the variant the dispatch picks is computed (the port evaluates
+        # all seven and selects). Zeros from the data, not literals: a
+        # branch of a Triton ``cond`` cannot return a constant.
+        zero = m * 0.0
+        shared = chain._shared(nxt, x)._replace(
+            zero=zero,
+            zv=(zero, zero),
+            zm=(zero,) * 4,
+            eye=(zero + 1.0, zero, zero, zero + 1.0),
+        )
+        branches = [lambda v=v: v(nxt, x, shared) for v in chain.VARIANTS]
+        out = lax.switch(chain.variant_index(led, led_1, act, act_1), branches)
         _store_coefs(ln, j, out)
         return out
 
@@ -449,14 +468,10 @@ def solve(ln: Lanes, px, py, vx, vy, cons: Constraints, taus, impact) -> Solutio
     lax.fori_loop(i32(0), i32(N), forward, (zero, zero, zero))
     ln.barrier()
     fd_y = ln.row("fd_y")
-    fd_next = plgpu.load(
-        ln.ref("fd_y", jnp.minimum(ln.lane + 1, N - 1)),
-        mask=ln.lane + 1 < N,
-        other=0.0,
-    )
-    fi_y = jnp.where(ln.real, (fe[1] + fd_y) - fd_next, 0.0)
+    fi_y = jnp.where(ln.real, (fe[1] + fd_y) - ln.row_next("fd_y"), 0.0)
     return Solution(
         acc=(ln.row("acc_x"), ln.row("acc_y")),
+        acc_next=(ln.row_next("acc_x"), ln.row_next("acc_y")),
         tau_w=ln.row("tau_w"),
         fi_y=fi_y,
         links=lk,

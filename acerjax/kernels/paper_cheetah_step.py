@@ -237,7 +237,11 @@ def _trip(ln: Lanes, env: _Env, c: _Carry) -> _Carry:
     # ---- ComputeAccelerations: judge the trial
     at = lane == c.joint
     a_y = jnp.sum(jnp.where(at, sol.acc[1], 0.0))
-    arc_acc = pl_lanes.arc_rates_of(ln, big_l, *sol.acc)
+    acc_dx = tuple(
+        jnp.where(ln.link, n - a, 0.0)
+        for n, a in zip(sol.acc_next, sol.acc, strict=True)
+    )
+    arc_acc = pl_lanes.arc_rates(ln, big_l, acc_dx)
     arc_acc_j = jnp.sum(jnp.where(at, arc_acc, 0.0))
     loc_j = ln.pick_int(c.location0, c.joint)
     reject = ((c.mode == _LIFT) & (a_y < 0)) | (
@@ -258,7 +262,9 @@ def _trip(ln: Lanes, env: _Env, c: _Carry) -> _Carry:
         capped=c.capped | over,
     )
     # Arc accelerations of the accepted solution (the trial's, or the old).
-    arc_a = jnp.where(keep, arc_acc, pl_lanes.arc_rates_of(ln, big_l, c.accx, c.accy))
+    arc_a = lax.cond(
+        keep, lambda: arc_acc, lambda: pl_lanes.arc_rates_of(ln, big_l, c.accx, c.accy)
+    )
     fires, i, k = _scan_active_set(ln, c, cursor, arc_a)
     fires = fires & ~over
     ca_done = ~fires

@@ -192,70 +192,105 @@ def _k_solve(k0, k1, k3, k4, k5, k6, k8, k9):
     return k11, k14, k15, k16, k17
 
 
-def _joint_backward(nxt: _Backward, x) -> _Backward:
-    """CalculateBackwards of one joint j < 9 given joint j+1's coefficients.
+class _Shared(NamedTuple):
+    # Terms every CalculateBackwards variant of joint j may use.
+    zero: jax.Array
+    zv: tuple
+    zm: tuple
+    eye: tuple
+    a1r: tuple  # A_{j+1} r
+    a1l: tuple  # A_{j+1} L
+    la1: tuple  # L A_{j+1}
 
-    All variants are evaluated and the C# dispatch picks one (AJoints.cs:
-    AJointActive.PrvCalculateBackwards 3.1-3.4, falling back to
-    AJoint.PrvCalculateBackwards 1.1/1.2/1.4 when neither j nor j+1 is active).
-    Joint 9 is never active, so for j = 8 only 3.2/3.3 can be picked.
-    """
-    m, aw, fe, r, big_l, e, alpha_1, led, led_1, act, act_1 = x
+
+def _shared(nxt: _Backward, x) -> _Shared:
+    m, _, _, r, big_l, *_ = x
     dtype = m.dtype
     zero = jnp.zeros((), dtype)
     one = jnp.ones((), dtype)
-    zv = (zero, zero)
-    zm = (zero, zero, zero, zero)
-    eye = (one, zero, zero, one)
-    a_1, b_1 = nxt.A, nxt.b
+    a_1 = nxt.A
+    return _Shared(
+        zero=zero,
+        zv=(zero, zero),
+        zm=(zero, zero, zero, zero),
+        eye=(one, zero, zero, one),
+        a1r=_mv(a_1, r),
+        a1l=_mv(a_1, big_l),
+        la1=_vm(big_l, a_1),
+    )
 
-    a1r = _mv(a_1, r)
-    a1l = _mv(a_1, big_l)
-    la1 = _vm(big_l, a_1)
 
-    # -- AJoint 1.1: led, next led
-    v11 = _Backward(zm, aw, zm, zv, zv, zv, zv, zv, zero, zero, zero, zero)
-    # -- AJoint 1.2: led, next free
-    scale = _vdot(r, a1r)
-    d12 = _vmul(r, ((_vdot(r, aw) - _vdot(r, b_1)) - e) / scale)
+def _v11(nxt: _Backward, x, s: _Shared) -> _Backward:
+    """AJoint 1.1: led, next led."""
+    aw = x[1]
+    zero, zv, zm = s.zero, s.zv, s.zm
+    return _Backward(zm, aw, zm, zv, zv, zv, zv, zv, zero, zero, zero, zero)
+
+
+def _v12(nxt: _Backward, x, s: _Shared) -> _Backward:
+    """AJoint 1.2: led, next free."""
+    _, aw, _, r, _, e, *_ = x
+    zero, zv, zm = s.zero, s.zv, s.zm
+    scale = _vdot(r, s.a1r)
+    d12 = _vmul(r, ((_vdot(r, aw) - _vdot(r, nxt.b)) - e) / scale)
     d12 = _sel(scale * scale > _NE * _NE, d12, zv)
-    v12 = _Backward(zm, aw, zm, d12, zv, zv, zv, zv, zero, zero, zero, zero)
-    # -- AJoint 1.4: free joint inside the chain
+    return _Backward(zm, aw, zm, d12, zv, zv, zv, zv, zero, zero, zero, zero)
+
+
+def _v14(nxt: _Backward, x, s: _Shared) -> _Backward:
+    """AJoint 1.4: free joint inside the chain."""
+    m, _, fe, r, _, e, *_ = x
+    zero, zv = s.zero, s.zv
     rrt = _outer(r, r)
-    scala = 1.0 + _vdot(_vm(_vmul(r, m), a_1), r)
-    a14 = _msub(_mdiv(eye, m), _mdiv(rrt, m * scala))
-    rb_e = _vdot(r, b_1) + e
+    scala = 1.0 + _vdot(_vm(_vmul(r, m), nxt.A), r)
+    a14 = _msub(_mdiv(s.eye, m), _mdiv(rrt, m * scala))
+    rb_e = _vdot(r, nxt.b) + e
     b14 = _vadd(_mv(a14, fe), _vmul(r, rb_e / scala))
     c14 = _mdiv(rrt, scala)
     d14 = _vsub(_mv(c14, fe), _vmul(r, m * rb_e / scala))
-    v14 = _Backward(a14, b14, c14, d14, zv, zv, zv, zv, zero, zero, zero, zero)
-    passive = _select(led & led_1, v11, _select(led, v12, v14))
+    return _Backward(a14, b14, c14, d14, zv, zv, zv, zv, zero, zero, zero, zero)
 
-    # -- AJointActive 3.2: led, next not active (or ending)
-    scala = _vdot(r, a1r)
+
+def _v32(nxt: _Backward, x, s: _Shared) -> _Backward:
+    """AJointActive 3.2: led, next not active (or ending)."""
+    _, aw, _, r, big_l, e, *_ = x
+    zero, zv, zm = s.zero, s.zv, s.zm
+    b_1 = nxt.b
+    scala = _vdot(r, s.a1r)
     ok = jnp.abs(scala) > _NE
-    dw32 = _sel(ok, _vsub(big_l, _vmul(r, _vdot(r, a1l) / scala)), zv)
+    dw32 = _sel(ok, _vsub(big_l, _vmul(r, _vdot(r, s.a1l) / scala)), zv)
     d32 = _sel(ok, _vdiv(_vmul(r, _vdot(r, _vsub(aw, b_1)) - e), scala), zv)
-    qw32 = _vdot(la1, dw32) - _vdot(big_l, zv)
-    q32 = (_vdot(la1, d32) + _vdot(big_l, b_1)) - _vdot(big_l, aw)
-    v32 = _Backward(zm, aw, zm, d32, zv, dw32, zv, zv, qw32, q32, zero, zero)
-    # -- AJointActive 3.3: free, next not active (or ending)
-    scala = (_vdot(r, a1r) * m) + 1
+    qw32 = _vdot(s.la1, dw32) - _vdot(big_l, zv)
+    q32 = (_vdot(s.la1, d32) + _vdot(big_l, b_1)) - _vdot(big_l, aw)
+    return _Backward(zm, aw, zm, d32, zv, dw32, zv, zv, qw32, q32, zero, zero)
+
+
+def _v33(nxt: _Backward, x, s: _Shared) -> _Backward:
+    """AJointActive 3.3: free, next not active (or ending)."""
+    m, _, fe, r, big_l, e, *_ = x
+    zero, zv = s.zero, s.zv
+    b_1, la1 = nxt.b, s.la1
+    scala = (_vdot(r, s.a1r) * m) + 1
     c33 = _outer(r, _vdiv(r, scala))
-    dw33 = _vsub(big_l, _vmul(r, (_vdot(r, a1l) * m) / scala))
+    dw33 = _vsub(big_l, _vmul(r, (_vdot(r, s.a1l) * m) / scala))
     d33 = _vdiv(_vmul(r, _vdot(r, fe) - (_vdot(r, b_1) + e) * m), scala)
-    a33 = _mdiv(_msub(eye, c33), m)
+    a33 = _mdiv(_msub(s.eye, c33), m)
     bw33 = _vdiv(dw33, -m)
     b33 = _vdiv(_vsub(fe, d33), m)
     p33 = _vsub(_vm(la1, c33), _vm(big_l, a33))
     qw33 = _vdot(la1, dw33) - _vdot(big_l, bw33)
     q33 = (_vdot(la1, d33) + _vdot(big_l, b_1)) - _vdot(big_l, b33)
-    v33 = _Backward(a33, b33, c33, d33, bw33, dw33, p33, zv, qw33, q33, zero, zero)
+    return _Backward(a33, b33, c33, d33, bw33, dw33, p33, zv, qw33, q33, zero, zero)
 
-    p_1, qw_1, q_1, bw_1 = nxt.P, nxt.Qw, nxt.Q, nxt.Bw
+
+def _v31(nxt: _Backward, x, s: _Shared) -> _Backward:
+    """AJointActive 3.1: led, next active."""
+    _, aw, _, r, big_l, e, alpha_1, *_ = x
+    zv, zm = s.zv, s.zm
+    a1r, a1l, la1 = s.a1r, s.a1l, s.la1
+    b_1, p_1, qw_1, q_1, bw_1 = nxt.b, nxt.P, nxt.Qw, nxt.Q, nxt.Bw
     lbw1 = _vdot(big_l, bw_1)
     la1l = _vdot(big_l, a1l)
-    # -- AJointActive 3.1: led, next active
     k0 = _vdot(_vneg(r), a1r)
     k1 = _vdot(r, a1l) - _vdot(r, bw_1)
     k3 = _vdot(_vneg(r), a1l)
@@ -280,8 +315,16 @@ def _joint_backward(nxt: _Backward, x) -> _Backward:
     d31 = _vsub(_vmul(r, k16), _vmul(big_l, k17))
     qw31 = _vdot(la1, dw31) + lbw1 * k15
     q31 = ((_vdot(la1, d31) + lbw1 * k17) + _vdot(big_l, b_1)) - _vdot(big_l, aw)
-    v31 = _Backward(zm, aw, zm, d31, zv, dw31, zv, zv, qw31, q31, k15, k17)
-    # -- AJointActive 3.4: free, next active
+    return _Backward(zm, aw, zm, d31, zv, dw31, zv, zv, qw31, q31, k15, k17)
+
+
+def _v34(nxt: _Backward, x, s: _Shared) -> _Backward:
+    """AJointActive 3.4: free, next active."""
+    m, _, fe, r, big_l, e, alpha_1, *_ = x
+    a1r, a1l, la1 = s.a1r, s.a1l, s.la1
+    b_1, p_1, qw_1, q_1, bw_1 = nxt.b, nxt.P, nxt.Qw, nxt.Q, nxt.Bw
+    lbw1 = _vdot(big_l, bw_1)
+    la1l = _vdot(big_l, a1l)
     lsq = _vdot(big_l, big_l)
     k0 = 1.0 / -m - _vdot(r, a1r)
     k1 = _vdot(r, a1l) - _vdot(r, bw_1)
@@ -299,13 +342,48 @@ def _joint_backward(nxt: _Backward, x) -> _Backward:
     c34 = _msub(_outer(r, k12), _outer(big_l, k13))
     dw34 = _vsub(_vadd(_vmul(r, k14), big_l), _vmul(big_l, k15))
     d34 = _vsub(_vmul(r, k16), _vmul(big_l, k17))
-    a34 = _mdiv(_msub(eye, c34), m)
+    a34 = _mdiv(_msub(s.eye, c34), m)
     bw34 = _vdiv(dw34, -m)
     b34 = _vdiv(_vsub(fe, d34), m)
     p34 = _vsub(_vadd(_vm(la1, c34), _vmul(k13, lbw1)), _vm(big_l, a34))
     qw34 = (_vdot(la1, dw34) + lbw1 * k15) - _vdot(big_l, bw34)
     q34 = ((_vdot(la1, d34) + lbw1 * k17) + _vdot(big_l, b_1)) - _vdot(big_l, b34)
-    v34 = _Backward(a34, b34, c34, d34, bw34, dw34, p34, k13, qw34, q34, k15, k17)
+    return _Backward(a34, b34, c34, d34, bw34, dw34, p34, k13, qw34, q34, k15, k17)
+
+
+# The CalculateBackwards variants, in the order :func:`variant_index` numbers them.
+VARIANTS = (_v11, _v12, _v14, _v31, _v32, _v33, _v34)
+
+
+def variant_index(led, led_1, act, act_1):
+    """Which of :data:`VARIANTS` the C# dispatch picks for joint j (int32).
+
+    ``led``/``act``: joint j is led / active; ``led_1``/``act_1``: joint j+1.
+    Integer arithmetic on the flags (no selects between constants, which
+    Triton's lowering mistypes).
+    """
+    led, led_1, act, act_1 = (
+        jnp.asarray(f).astype(jnp.int32) for f in (led, led_1, act, act_1)
+    )
+    passive = 2 - led - led * led_1  # 1.1, 1.2, 1.4
+    active = 5 - led + act_1 - 2 * led * act_1  # 3.1, 3.2, 3.3, 3.4
+    either = jnp.maximum(act, act_1)
+    return either * active + (1 - either) * passive
+
+
+def _joint_backward(nxt: _Backward, x) -> _Backward:
+    """CalculateBackwards of one joint j < 9 given joint j+1's coefficients.
+
+    All variants are evaluated and the C# dispatch picks one (AJoints.cs:
+    AJointActive.PrvCalculateBackwards 3.1-3.4, falling back to
+    AJoint.PrvCalculateBackwards 1.1/1.2/1.4 when neither j nor j+1 is active).
+    Joint 9 is never active, so for j = 8 only 3.2/3.3 can be picked.
+    ``x``: ``(m, aw, fe, r, L, e, alpha_1, led, led_1, act, act_1)``.
+    """
+    *_, led, led_1, act, act_1 = x
+    s = _shared(nxt, x)
+    v11, v12, v14, v31, v32, v33, v34 = (v(nxt, x, s) for v in VARIANTS)
+    passive = _select(led & led_1, v11, _select(led, v12, v14))
     active_coefs = _select(
         led & act_1, v31, _select(led, v32, _select(act_1, v34, v33))
     )
