@@ -1,9 +1,19 @@
 """The paper's half-cheetah: control steps per second at batch 1, 50 and 4096.
 
-    python experiments/bench_paper_cheetah.py                   # 1 50 4096
-    python experiments/bench_paper_cheetah.py --batches 1 50 --steps 100
+    python experiments/bench_paper_cheetah.py                   # 1 50 4096, both
+    python experiments/bench_paper_cheetah.py --physics xla --batches 1 50
     python experiments/bench_paper_cheetah.py --json out.json --deadline 220
     python experiments/bench_paper_cheetah.py --long   # 10⁵ random-action steps
+
+Every batch size is timed with each ``--physics`` in the same run: ``xla``
+(the port's event loop, the reference) and ``pallas`` (the fused control
+step, one kernel launch per batched step, :mod:`acerjax.kernels.paper_cheetah_step`;
+off a GPU it runs in Pallas interpret mode, which says nothing about speed).
+A row gives the time per batched control step, environment steps per
+second and the compile time, apart. After the timing rows, ``--agreement``
+steps one batch of warmed-up states once with both physics and reports
+their largest difference (rounding only: the GPU's FMAs and libdevice
+``asin``/``acos``/``atan`` differ from the CPU's).
 
 ``vmap(env.step)`` over a batch of environments inside one ``lax.scan`` of
 control steps with i.i.d. U(−1, 1) actions (the recorded ``random_s*``
@@ -17,11 +27,14 @@ Under ``vmap`` the event loop of a step (one chain solve per trip: sub-steps,
 halvings, contact and limit events, the active-set iterations) runs until the
 slowest environment of the batch is done: the ``solves`` columns give the
 mean over environments and the mean over steps of the batch's maximum, whose
-ratio is the work a batch does per useful solve. dotRL's C# simulator runs
-≈ 1,250 control steps per second single-threaded (Mono, 2-core machine).
+ratio is the work a batch does per useful solve (the fused kernel's
+programs run their own trips, so there the batch maximum bounds the launch's
+length, not every environment's work). The ``x dotRL`` column divides by
+:data:`DOTRL_STEPS_PER_S`, a figure from outside this script (see there).
 
-``--deadline`` (s) bounds the whole run: a batch that would start after it
-is skipped (listed in the JSON).
+``--deadline`` (s, default 330: the default rows finish inside 8 minutes
+on an H100, compiles included) bounds the whole run: a row that would start
+after it is skipped (listed in the JSON), and so is ``--agreement``.
 
 ``--long``: ``--long-steps`` control steps of U(−1, 1) actions spread over
 ``--long-batch`` environments in 500-step episodes from dotRL's start (a
@@ -44,8 +57,17 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from acerjax.envs.paper_cheetah import PaperHalfCheetah  # noqa: E402
+from acerjax.envs.paper_cheetah.walker import control_step  # noqa: E402
 
-CSHARP_STEPS_PER_S = 1250.0  # dotRL under Mono, one thread, 2-core machine
+# External, not measured by this script: dotRL's C# simulator (HalfCheetah.cs,
+# Mono, one thread) on the 2-core CPU that recorded tests/data/halfcheetah_dotrl,
+# as noted with those recordings. Only the "x dotRL" column uses it.
+DOTRL_STEPS_PER_S = 1250.0
+DOTRL_SOURCE = (
+    "external, not measured here: dotRL's C# simulator under Mono, one thread, "
+    "2-core CPU (noted with tests/data/halfcheetah_dotrl)"
+)
+PHYSICS = ("pallas", "xla")
 
 
 def make_rollout(env: PaperHalfCheetah, batch: int, steps: int):
@@ -81,9 +103,15 @@ def make_rollout(env: PaperHalfCheetah, batch: int, steps: int):
     return rollout
 
 
-def bench(batch: int, steps: int, warmup: int, repeats: int) -> dict:
-    """Times ``steps`` control steps of ``batch`` environments; a result row."""
-    env = PaperHalfCheetah()
+def bench(
+    batch: int, steps: int, warmup: int, repeats: int, physics: str = "xla"
+) -> tuple[dict, object]:
+    """Times ``steps`` control steps of ``batch`` environments.
+
+    Returns ``(row, states)``: the result row and the warmed-up states the
+    timing started from.
+    """
+    env = PaperHalfCheetah(physics=physics)
     params = env.default_params
     keys = jax.random.split(jax.random.key(0), batch)
     _, states = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
@@ -96,6 +124,7 @@ def bench(batch: int, steps: int, warmup: int, repeats: int) -> dict:
     calls = min(-(-warmup // steps), max(1, (2 * 20_000) // (batch * steps)))
     for w in range(calls):
         states, _ = jax.block_until_ready(compiled(states, jax.random.key(100 + w)))
+    start_states = states
     times, totals = [], None
     for r in range(repeats):
         t0 = time.perf_counter()
@@ -104,11 +133,13 @@ def bench(batch: int, steps: int, warmup: int, repeats: int) -> dict:
         totals = jax.device_get(stats)
     best = min(times)
     per_step = {k: float(v) / steps for k, v in totals.items()}
-    return {
+    row = {
+        "physics": physics,
         "batch": batch,
         "steps": steps,
         "compile_s": compile_s,
         "best_s": best,
+        "ms_per_batched_step": 1e3 * best / steps,
         "steps_per_s": batch * steps / best,
         "us_per_env_step": 1e6 * best / (batch * steps),
         "solves_mean": per_step["solves_mean"],
@@ -119,6 +150,50 @@ def bench(batch: int, steps: int, warmup: int, repeats: int) -> dict:
         "bad_steps": int(totals["bad"]),
         "capped_steps": int(totals["capped"]),
         "reward_per_step": float(totals["reward"]) / (batch * steps),
+    }
+    return row, start_states
+
+
+def agreement(states) -> dict:
+    """One control step of ``states`` with both physics: their differences.
+
+    Float64 max |difference| of positions, velocities and accelerations,
+    and the fraction of environments whose flags and event counts agree.
+    """
+    from acerjax.kernels.paper_cheetah_step import control_step as fused
+
+    env = PaperHalfCheetah()
+    walkers = states.walker
+    batch = walkers.pos.shape[0]
+    actions = jax.random.uniform(jax.random.key(7), (batch, 6), jnp.float64, -1, 1)
+    control = env.default_params.control
+    out = {}
+    for name, step in (("xla", control_step), ("pallas", fused)):
+        t0 = time.perf_counter()
+        fn = jax.jit(jax.vmap(step, in_axes=(0, 0, None)))
+        out[name] = jax.device_get(fn(walkers, actions, control))
+        out[f"{name}_s"] = time.perf_counter() - t0
+    (ws, wi), (gs, gi) = out["xla"], out["pallas"]
+
+    def max_diff(field):
+        return float(np.abs(getattr(ws, field) - getattr(gs, field)).max())
+
+    same_flags = (np.asarray(ws.is_standing) == np.asarray(gs.is_standing)).all(1) & (
+        np.asarray(ws.arc_activity) == np.asarray(gs.arc_activity)
+    ).all(1)
+    same_counts = (np.asarray(wi.solves) == np.asarray(gi.solves)) & (
+        np.asarray(wi.events) == np.asarray(gi.events)
+    )
+    return {
+        "batch": batch,
+        "max_abs_pos": max_diff("pos"),
+        "max_abs_vel": max_diff("vel"),
+        "max_abs_acc": max_diff("acc"),
+        "same_flags": float(same_flags.mean()),
+        "same_solves_and_events": float(same_counts.mean()),
+        "capped_xla": int(np.asarray(wi.capped).sum()),
+        "capped_pallas": int(np.asarray(gi.capped).sum()),
+        "compile_and_run_s": {"xla": out["xla_s"], "pallas": out["pallas_s"]},
     }
 
 
@@ -181,6 +256,7 @@ def long_run(total: int, batch: int, chunk: int, deadline: float | None) -> dict
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 50, 4096])
+    parser.add_argument("--physics", nargs="+", choices=PHYSICS, default=list(PHYSICS))
     parser.add_argument("--steps", type=int, default=200, help="most steps per call")
     parser.add_argument(
         "--work", type=int, default=20_000, help="environment steps per call"
@@ -188,7 +264,13 @@ def main(argv=None):
     parser.add_argument("--min-steps", type=int, default=5)
     parser.add_argument("--warmup", type=int, default=50, help="steps before timing")
     parser.add_argument("--repeats", type=int, default=2)
-    parser.add_argument("--deadline", type=float, default=None, help="seconds")
+    parser.add_argument("--deadline", type=float, default=330.0, help="seconds")
+    parser.add_argument(
+        "--agreement",
+        type=int,
+        default=50,
+        help="batch whose warmed-up states both physics step once (0: none)",
+    )
     parser.add_argument("--json", type=str, default=None, help="write results here")
     parser.add_argument("--long", action="store_true", help="10⁵ random steps")
     parser.add_argument("--long-steps", type=int, default=100_000)
@@ -205,7 +287,8 @@ def main(argv=None):
     results = {
         "device": device.device_kind,
         "backend": jax.default_backend(),
-        "csharp_steps_per_s": CSHARP_STEPS_PER_S,
+        "jax": jax.__version__,
+        "dotrl_steps_per_s": {"value": DOTRL_STEPS_PER_S, "source": DOTRL_SOURCE},
         "rows": [],
         "skipped": [],
     }
@@ -217,26 +300,37 @@ def main(argv=None):
         args.batches = []
     else:
         print(
-            f"{'batch':>6} {'steps':>6} {'compile s':>10} {'call s':>8} "
-            f"{'steps/s':>10} {'us/step':>9} {'x C#':>7} {'solves':>7} "
-            f"{'batch max':>9}"
+            f"{'physics':>7} {'batch':>6} {'steps':>6} {'compile s':>10} "
+            f"{'ms/step':>9} {'steps/s':>10} {'us/env step':>11} {'x dotRL':>8} "
+            f"{'solves':>7} {'batch max':>9}"
         )
+    warmed = {}
     for batch in args.batches:
-        if args.deadline is not None and time.perf_counter() - start > args.deadline:
-            results["skipped"].append(batch)
-            print(f"{batch:6d}  skipped: past the {args.deadline:.0f} s deadline")
-            continue
-        steps = int(np.clip(args.work // batch, args.min_steps, args.steps))
-        row = bench(batch, steps, args.warmup, args.repeats)
-        results["rows"].append(row)
-        print(
-            f"{batch:6d} {steps:6d} {row['compile_s']:10.1f} {row['best_s']:8.3f} "
-            f"{row['steps_per_s']:10.0f} {row['us_per_env_step']:9.1f} "
-            f"{row['steps_per_s'] / CSHARP_STEPS_PER_S:7.2f} "
-            f"{row['solves_mean']:7.1f} {row['solves_batch_max']:9.1f}",
-            flush=True,
-        )
-        _write(args.json, results | {"wall_s": time.perf_counter() - start})
+        for physics in args.physics:
+            if time.perf_counter() - start > args.deadline:
+                results["skipped"].append({"physics": physics, "batch": batch})
+                print(f"{physics:>7} {batch:6d}  skipped: past the deadline")
+                continue
+            steps = int(np.clip(args.work // batch, args.min_steps, args.steps))
+            row, states = bench(batch, steps, args.warmup, args.repeats, physics)
+            warmed[batch] = states
+            results["rows"].append(row)
+            print(
+                f"{physics:>7} {batch:6d} {steps:6d} {row['compile_s']:10.1f} "
+                f"{row['ms_per_batched_step']:9.3f} {row['steps_per_s']:10.0f} "
+                f"{row['us_per_env_step']:11.2f} "
+                f"{row['steps_per_s'] / DOTRL_STEPS_PER_S:8.1f} "
+                f"{row['solves_mean']:7.1f} {row['solves_batch_max']:9.1f}",
+                flush=True,
+            )
+            _write(args.json, results | {"wall_s": time.perf_counter() - start})
+    if args.agreement and not args.long:
+        if time.perf_counter() - start > args.deadline:
+            results["skipped"].append({"agreement": args.agreement})
+            print("agreement skipped: past the deadline")
+        elif args.agreement in warmed:
+            results["agreement"] = agreement(warmed[args.agreement])
+            print("agreement (one step, xla vs pallas):", results["agreement"])
     results["wall_s"] = time.perf_counter() - start
     _write(args.json, results)
     return results
