@@ -25,6 +25,7 @@ if [ "$part" = all ] || [ "$part" = envs ]; then
   run cheetah_solver 240 python experiments/bench_cheetah_solver.py --episodes 0 --settings default 4,8 1,4 --json "$OUT/cheetah_solver.json"
 fi
 if [ "$part" = all ] || [ "$part" = envs ] || [ "$part" = paper_cheetah ]; then
-  # The paper's half-cheetah (float64, no MuJoCo): batches 1, 50, 4096 in < 4 min.
-  run paper_cheetah 240 python experiments/bench_paper_cheetah.py --batches 1 50 4096 --deadline 150 --json "$OUT/paper_cheetah.json"
+  # The paper's half-cheetah (float64, no MuJoCo): batches 1, 50, 4096, the
+  # fused kernel and the XLA physics side by side, in < 8 min.
+  run paper_cheetah 480 python experiments/bench_paper_cheetah.py --batches 1 50 4096 --deadline 330 --json "$OUT/paper_cheetah.json"
 fi
