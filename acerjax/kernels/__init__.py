@@ -6,6 +6,10 @@ Each kernel sits beside the reference it implements and is tested against it
 - :mod:`acerjax.kernels.octopus_step` — one octopus-arm control step (25 RK4
   substeps) for a batch of arms in one launch; reference
   :func:`acerjax.envs.octopus.physics_step`.
+- :mod:`acerjax.kernels.paper_cheetah_step` — one control step of the paper's
+  half-cheetah (the event-driven integrator and its chain solves) for a batch
+  of environments in one launch, one program each; reference
+  :func:`acerjax.envs.paper_cheetah.walker.control_step`.
 - :mod:`acerjax.kernels.replay` — the ν(t) replay steps of one environment
   step for every learner in one launch; reference the learner's XLA replay
   loop (:func:`acerjax.acer.make_replay_step`).
