@@ -421,9 +421,12 @@ def solve(ln: Lanes, px, py, vx, vy, cons: Constraints, taus, impact) -> Solutio
     last = chain._select(ln.at("led", last_i) > 0.5, v11, v13)
     _store_coefs(ln, last_i, last)
 
-    def backward(k, nxt):
+    # Both loops load the next joint's scalars one iteration ahead (in the
+    # carry), so the scratch's latency overlaps the current joint's arithmetic.
+    def backward(k, carry):
+        nxt, x = carry
         j = i32(N - 2) - k
-        x = _joint_inputs(ln, j)
+        x_ahead = _joint_inputs(ln, jnp.maximum(j - 1, 0))
         m, *_, led, led_1, act, act_1 = x
         # Only the variant the dispatch picks is computed (the port evaluates
         # all seven and selects). Zeros from the data, not literals: a
@@ -438,16 +441,17 @@ def solve(ln: Lanes, px, py, vx, vy, cons: Constraints, taus, impact) -> Solutio
         branches = [lambda v=v: v(nxt, x, shared) for v in chain.VARIANTS]
         out = lax.switch(chain.variant_index(led, led_1, act, act_1), branches)
         _store_coefs(ln, j, out)
-        return out
+        return out, x_ahead
 
-    lax.fori_loop(i32(0), i32(N - 1), backward, last)
+    first = _joint_inputs(ln, i32(N - 2))
+    lax.fori_loop(i32(0), i32(N - 1), backward, (last, first))
     ln.barrier()
 
     # ---- forwards
     def forward(j, carry):
-        fdx, fdy, tau = carry
+        fdx, fdy, tau, c = carry
         fd = (fdx, fdy)
-        c = _load_coefs(ln, j)
+        c_ahead = _load_coefs(ln, jnp.minimum(j + 1, N - 1))
         acc = chain._vadd(
             chain._vadd(chain._mv(c["A"], fd), chain._vmul(c["Bw"], tau)), c["b"]
         )
@@ -463,9 +467,10 @@ def solve(ln: Lanes, px, py, vx, vy, cons: Constraints, taus, impact) -> Solutio
             chain._vadd(chain._mv(c["C"], fd), chain._vmul(c["Dw"], tau)), c["d"]
         )
         tau_n = (chain._vdot(c["G"], fd) + c["Hw"] * tau) + c["H"]
-        return fd_n[0], fd_n[1], tau_n
+        return fd_n[0], fd_n[1], tau_n, c_ahead
 
-    lax.fori_loop(i32(0), i32(N), forward, (zero, zero, zero))
+    start = (zero, zero, zero, _load_coefs(ln, i32(0)))
+    lax.fori_loop(i32(0), i32(N), forward, start)
     ln.barrier()
     fd_y = ln.row("fd_y")
     fi_y = jnp.where(ln.real, (fe[1] + fd_y) - ln.row_next("fd_y"), 0.0)
