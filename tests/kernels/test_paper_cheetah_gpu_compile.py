@@ -28,9 +28,9 @@ EXPERIMENTS = pathlib.Path(__file__).resolve().parents[2] / "experiments"
 H100 = EXPERIMENTS / "gpu_targets" / "h100_sxm.txtpb"
 BATCH = 8
 KERNEL = "paper_cheetah_control_step"
-# ptxas (sm_90a), counted 2026-12-21: 255 registers, 136 bytes of spill
-# stores (184 of loads), 112-byte stack frame, at num_warps=1. The chain
-# solve's live coefficients fill the register file; the bound catches growth.
+# ptxas (sm_90a), counted 2026-12-21: 255 registers, 8 bytes of spill
+# stores (8 of loads), 8-byte stack frame, at num_warps=1. The chain solve's
+# live coefficients fill the register file; the bound catches growth.
 MAX_SPILL_STORE_BYTES = 512
 
 _PLUGIN_MISSING = importlib.util.find_spec("jax_plugins.xla_cuda12") is None

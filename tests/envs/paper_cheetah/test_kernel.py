@@ -4,10 +4,11 @@ One batch of ``B`` recorded states (tests/data/halfcheetah_dotrl: the steps
 with the most contact and limit changes of four sequences, evenly spaced
 ones, and the start, whose accelerations are not yet current) goes through
 both physics in one compiled program each; every test reads those programs
-(caps are traced, so lowered caps reuse them). Equality: float64 within
-1e-10 (observed 2026-12-21 on a 2-core x86-64 CPU: pos 2e-16 m, vel 6e-15
-m/s, acc 1e-12 m/s², tau_w 9e-13 N m), identical flags, counts and
-``capped``. Teacher forcing against the recordings uses the port's own
+(caps are traced, so lowered caps reuse them), about 50 s on a 2-core CPU
+with a cold compilation cache. Equality: float64 within
+1e-10 (observed 2026-12-21 on a 2-core x86-64 CPU: pos 4.8e-15 m, vel
+1.4e-13 m/s, acc 1.2e-11 m/s², tau_w 3.2e-12 N m), identical flags, counts
+and ``capped``. Teacher forcing against the recordings uses the port's own
 tolerances (test_walker.py). What interpret mode cannot see (Triton's
 lowering rules, registers) is tests/kernels/test_paper_cheetah_gpu_compile.py.
 """
@@ -23,7 +24,6 @@ from test_walker import MAX_OUTLIERS, TOL
 
 from acerjax.envs import PaperHalfCheetah
 from acerjax.envs.paper_cheetah import events, walker
-from acerjax.envs.paper_cheetah.observation import OBS_MEAN, OBS_STD
 from acerjax.kernels import paper_cheetah_step
 
 SOURCES = ("random_s1", "bangbang_s1", "smooth_a", "zero_b")
@@ -164,19 +164,21 @@ def test_teacher_forcing_matches_the_recordings(batch, results):
 def test_environment_physics_field(batch):
     with pytest.raises(ValueError, match="physics"):
         PaperHalfCheetah(physics="mujoco")
-    env = PaperHalfCheetah(physics="pallas")
-    assert "physics='pallas'" in repr(env)
-    # One vmapped environment step from recorded states: the next recorded
-    # observation, as test_env.py checks the XLA physics.
-    seq = load_sequence("random_s1")
-    rows = _rows(seq)[:4]
-    walkers = walker.state_from_internal(seq.internal[rows], seq.internal_names)
-    _, states = jax.vmap(env.reset_to)(walkers)
-    params = jax.tree.map(lambda x: jnp.stack([jnp.asarray(x)] * 4), env.default_params)
-    step = jax.jit(jax.vmap(env.step, in_axes=(None, 0, 0, 0)))
-    obs, _, _, terminated, _, info = step(
-        jax.random.key(0), states, jnp.asarray(seq.actions[rows]), params
-    )
-    raw = np.asarray(obs) * OBS_STD + OBS_MEAN
-    np.testing.assert_allclose(raw, seq.obs[rows + 1], rtol=0, atol=1e-9)
-    assert not np.any(terminated) and not np.any(info["capped"])
+    fused, xla = PaperHalfCheetah(physics="pallas"), PaperHalfCheetah()
+    assert "physics='pallas'" in repr(fused) and xla.physics == "xla"
+    assert fused._control_step is paper_cheetah_step.control_step
+    # A vmapped environment step traces to the XLA physics' shapes and dtypes
+    # (the physics is the one the tests above compare; compiling the whole
+    # environment step again would double this module's time).
+    _, _, states, actions = batch
+    _, env_states = jax.vmap(fused.reset_to)(states)
+    params = fused.default_params
+
+    def shapes(env):
+        step = jax.vmap(env.step, in_axes=(None, 0, 0, None))
+        return jax.eval_shape(step, jax.random.key(0), env_states, actions, params)
+
+    want, got = shapes(xla), shapes(fused)
+    assert jax.tree.structure(got) == jax.tree.structure(want)
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+        assert (a.shape, a.dtype) == (b.shape, b.dtype)
