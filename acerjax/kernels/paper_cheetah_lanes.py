@@ -208,40 +208,50 @@ class Links(NamedTuple):
     big_l: tuple  # TurnedLeft(rl) / |rl|²
 
 
-def links(ln: Lanes, px, py, extra=()):
-    """:func:`geometry.links` and the link differences of ``extra`` vectors.
+def links(ln: Lanes, px, py, extra=(), ahead=()):
+    """:func:`geometry.links`, in one shift with other vectors.
 
-    Returns ``(Links, [v[k+1] - v[k] for v in extra])``, one shift.
+    Returns ``(Links, [v[k+1] - v[k] for v in extra], [v[j+1] for v in
+    ahead])``.
     """
-    shifted = ln.shift([px, py, *extra], +1)
+    own = [px, py, *extra]
+    shifted = ln.shift([*own, *ahead], +1)
     diffs = [
         jnp.where(ln.link, n - v, 0.0)
-        for n, v in zip(shifted, [px, py, *extra], strict=True)
+        for n, v in zip(shifted[: len(own)], own, strict=True)
     ]
     rlx, rly = diffs[0], diffs[1]
     lsq = jnp.where(ln.link, rlx * rlx + rly * rly, 1.0)
     length = jnp.sqrt(lsq)
     r = (rlx / length, rly / length)
     big_l = (-rly / lsq, rlx / lsq)
-    return Links((rlx, rly), r, big_l), diffs[2:]
+    return Links((rlx, rly), r, big_l), diffs[2:], shifted[len(own) :]
 
 
 def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1]
 
 
-def joint_arcs(ln: Lanes, r):
-    """:func:`geometry.joint_arcs` from the link directions; 0 at 0 and 9."""
-    prev = ln.shift(list(r), -1)
-    arcs = geometry.angle_to_xy(prev[0], prev[1], r[0], r[1])
+def _arcs(ln: Lanes, r, r_prev):
+    # geometry.joint_arcs: r_{j-1}.AngleTo(r_j), 0 at the paws.
+    arcs = geometry.angle_to_xy(r_prev[0], r_prev[1], r[0], r[1])
     return jnp.where(ln.inner, arcs, 0.0)
+
+
+def _per_link(ln: Lanes, big_l, dx):
+    # geometry._arc_rates' (x_{k+1} - x_k)·L_k.
+    return jnp.where(ln.link, _dot(dx, big_l), 0.0)
+
+
+def _rates(ln: Lanes, per_link, per_link_prev):
+    return jnp.where(ln.inner, per_link - per_link_prev, 0.0)
 
 
 def arc_rates(ln: Lanes, big_l, dx):
     """``geometry._arc_rates`` from the links' normals and ``x[k+1] - x[k]``."""
-    per_link = jnp.where(ln.link, _dot(dx, big_l), 0.0)
+    per_link = _per_link(ln, big_l, dx)
     (prev,) = ln.shift([per_link], -1)
-    return jnp.where(ln.inner, per_link - prev, 0.0)
+    return _rates(ln, per_link, prev)
 
 
 def arc_rates_of(ln: Lanes, big_l, x, y):
@@ -260,7 +270,7 @@ def torques(ln: Lanes, px, py, vx, vy, action, max_taus, kp, kd):
     ``action`` and ``max_taus`` are ``[16]`` with entry i at lane p[i].
     Returns ``(taus [16], excess [16])``, both 0 off the actuated joints.
     """
-    lk, (dvx, dvy) = links(ln, px, py, (vx, vy))
+    lk, (dvx, dvy), _ = links(ln, px, py, (vx, vy))
     one, zero = jnp.ones_like(px), jnp.zeros_like(px)
     arcs = jnp.where(ln.link, geometry.angle_to_xy(one, zero, *lk.r), 0.0)
     rx, ry = lk.r
@@ -303,10 +313,12 @@ class Solution(NamedTuple):
     arc_v: jax.Array  # joint arc velocities
 
 
-def _external_forces(ln: Lanes, r, taus):
-    """:func:`chain.external_forces`: gravity, then the torques of joints 0..9."""
-    rpx, rpy, taus_prev = ln.shift([r[0], r[1], taus], -1)
-    (taus_next,) = ln.shift([taus], +1)
+def _external_forces(ln: Lanes, r, r_prev, taus, taus_prev, taus_next):
+    """:func:`chain.external_forces`: gravity, then the torques of joints 0..9.
+
+    ``r_prev``, ``taus_prev``, ``taus_next``: ``r[j-1]``, ``taus[j∓1]`` at lane j.
+    """
+    rpx, rpy = r_prev
     ll, ll_prev = ln.table["ll"], ln.table["ll_prev"]
     has_prev = ln.real & (ln.lane >= 1)
     has_next = ln.link
@@ -367,10 +379,14 @@ def _load_coefs(ln: Lanes, index) -> dict:
 def solve(ln: Lanes, px, py, vx, vy, cons: Constraints, taus, impact) -> Solution:
     """:func:`chain.solve` on lanes: the same terms, the recursions as loops."""
     dtype = px.dtype
-    lk, (dvx, dvy) = links(ln, px, py, (vx, vy))
+    # Two shifts: +1 for the links, then -1 for everything that needs the
+    # previous link's values.
+    lk, (dvx, dvy), (taus_next,) = links(ln, px, py, (vx, vy), (taus,))
     r, big_l, dx = lk.r, lk.big_l, lk.dx
     dv = (dvx, dvy)
-    fe = _external_forces(ln, r, taus)
+    per_link = _per_link(ln, big_l, dv)
+    rpx, rpy, taus_prev, per_link_prev = ln.shift([*r, taus, per_link], -1)
+    fe = _external_forces(ln, r, (rpx, rpy), taus, taus_prev, taus_next)
     fe = tuple(jnp.where(impact, 0.0, jnp.where(ln.real, f, 0.0)) for f in fe)
 
     ll = ln.table["ll"]
@@ -378,8 +394,8 @@ def solve(ln: Lanes, px, py, vx, vy, cons: Constraints, taus, impact) -> Solutio
     compens = (_dot(dx, r) - ll) / (_CT * _CT) + (_dot(r, dv) * 2) / _CT
     e = jnp.where(impact | ~ln.link, 0.0, cent + compens)
 
-    arcs = joint_arcs(ln, r)
-    arc_v = arc_rates(ln, big_l, dv)
+    arcs = _arcs(ln, r, (rpx, rpy))
+    arc_v = _rates(ln, per_link, per_link_prev)
     e_arc = geometry.standardized_arc(arcs - jnp.where(cons.stiff, cons.arc_w, 0.0))
     stiff_acc = -e_arc / (_CT * _CT) - arc_v * 2 / _CT
     stiff_acc = jnp.where(impact, 0.0, stiff_acc)

@@ -323,7 +323,7 @@ def _trip(ln: Lanes, env: _Env, c: _Carry) -> _Carry:
     clench = jnp.where(event & ~is_ground, ev_joint, c.clench)
 
     def event_arc_rate():  # the arc velocity of the rolled-back pose
-        lk, dv = pl_lanes.links(ln, px, py, (vx, vy))
+        lk, dv, _ = pl_lanes.links(ln, px, py, (vx, vy))
         return -ln.pick(pl_lanes.arc_rates(ln, lk.big_l, dv), ev_joint)
 
     clench_alpha = lax.cond(event, event_arc_rate, lambda: c.clench_alpha)
