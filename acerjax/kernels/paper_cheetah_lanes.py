@@ -9,13 +9,16 @@ XLA port's geometry, control law and chain solve rewritten for that layout,
 term by term in the port's operand order; the elementwise functions of the
 port (:func:`~acerjax.envs.paper_cheetah.geometry.angle_to_xy`,
 ``standardized_arc``, ``time_after_impact``, ``_step_forward`` and the
-chain's ``_joint_backward``) are called as they are.
+chain's ``CalculateBackwards`` variants, ``chain.VARIANTS``) are called as
+they are.
 
 Neighbour access without slicing (Triton lowers no slices of loaded values):
 :class:`Lanes` stores vectors to this program's rows of a scratch buffer
 (L1/L2 resident), passes a block barrier and loads them back at shifted
 indices. The chain solve's two recursions run as loops over joints on
-scalars loaded from and stored to the same scratch.
+scalars loaded from and stored to the same scratch; the backward pass runs
+only the variant the C# dispatch picks (``chain.variant_index``, a
+``lax.switch``), where the port evaluates all seven and selects.
 """
 
 from __future__ import annotations

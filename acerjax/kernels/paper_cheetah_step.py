@@ -15,14 +15,15 @@ lane j, :mod:`acerjax.kernels.paper_cheetah_lanes`), the pending-interval
 stack as a ``[64]`` vector; the while loop over trips is the reference's
 ``events._trip`` stage by stage on that layout, with the same caps and the
 same ``capped`` flag. Neighbour access and the chain's two recursions go
-through the program's rows of a scratch buffer (L1/L2 resident), so HBM
-traffic per environment and control step is the packed state read and
-written once (≈ 2 kB) and nothing per trip.
+through the program's rows of a scratch buffer (5.8 kB per environment, L2
+resident up to a few thousand environments), so the state crosses HBM once
+each way per control step (≈ 2 kB packed) and nothing per trip.
 
 Same arithmetic as the reference, term by term and in its operand order;
 rounding differs only where the compilers contract multiply-adds or their
 ``asin``/``acos``/``atan`` differ (interpret mode on a CPU agrees with the
-XLA port to ~1e-13, see ``tests/envs/paper_cheetah/test_kernel.py``).
+XLA port to 5e-15 m in positions and 1e-11 m/s² in accelerations, with the
+same flags and counts: ``tests/envs/paper_cheetah/test_kernel.py``).
 """
 
 from __future__ import annotations
