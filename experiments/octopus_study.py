@@ -243,8 +243,12 @@ def describe(specs, arms, size, reference: str) -> dict:
     import jax
 
     try:
+        # "-dirty" where the tree differs from the commit (a copied tree).
         commit = subprocess.run(
-            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True
+            ["git", "describe", "--always", "--dirty", "--abbrev=40"],
+            capture_output=True,
+            text=True,
+            check=True,
         ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         commit = None

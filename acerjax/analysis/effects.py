@@ -185,18 +185,19 @@ def effects(
 
     ``runs``: :func:`per_run`'s output; the reference is looked up in
     ``reference_runs`` (default ``runs``), e.g. another program's results.
-    Settings missing from ``runs`` are skipped.
+    A setting missing from ``runs`` (no run has an episode in the stage:
+    all diverged, or the run has not got there) gets effects with ``n = 0``,
+    so the tables say so instead of leaving it out.
     """
     ref = (reference_runs or runs)[reference]
+    none = np.array([])
     out = []
     for setting in settings:
-        if setting not in runs:
-            continue
         for metric in METRICS:
             out.append(
                 effect(
                     setting,
-                    runs[setting][metric],
+                    runs[setting][metric] if setting in runs else none,
                     reference,
                     ref[metric],
                     metric,
@@ -265,10 +266,13 @@ def plot_question(
 
     fig = Figure(figsize=(10, 4))
     left, right = fig.subplots(1, 2)
+    # One colour per setting in both panels (a diverged setting has a curve
+    # but no final stage).
+    colour = {s: f"C{i % 10}" for i, s in enumerate(settings)}
     shown = [s for s in settings if s in curves]
     for s in shown:
         c = curves[s]
-        left.plot(c.episode, c.return_mean, label=s, lw=1.2)
+        left.plot(c.episode, c.return_mean, label=s, lw=1.2, color=colour[s])
     if stage is not None:
         left.axvspan(stage[0], stage[1] - 1, color="grey", alpha=0.15, lw=0)
     left.set(xlabel="episode", ylabel="mean return over seeds")
@@ -282,7 +286,7 @@ def plot_question(
             if v.size > 1
             else 0.0
         )
-        right.errorbar(mean, y, xerr=half, fmt="o", capsize=3)
+        right.errorbar(mean, y, xerr=half, fmt="o", capsize=3, color=colour[s])
     right.set_yticks(
         range(len(present)),
         [f"{s} (n={runs[s]['success'].size})" for s in present],

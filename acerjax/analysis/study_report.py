@@ -63,6 +63,8 @@ def write_report(
         for p in study["programs"]
     }
     runs = {name: fx.per_run(r, start, stop) for name, r in rows.items()}
+    frozen = _frozen_runs(out, study)
+    seeds = {name: n for name, _, n, _ in study["arms"]}
     ref_runs = runs[program_of[reference]]
     questions: dict[str, list[str]] = {}
     for name, question, _, _ in study["arms"]:
@@ -84,7 +86,7 @@ def write_report(
         found = fx.effects(
             present,
             reference,
-            list(present),
+            names,
             reference_runs=ref_runs,
             distribution=question in distribution,
         )
@@ -119,6 +121,18 @@ def write_report(
             "",
             fx.markdown_table(found, digits=digits),
         ]
+        diverged = [
+            f"`{n}` {frozen[n]}/{seeds[n]}"
+            for n in [reference, *names]
+            if frozen.get(n)
+        ]
+        if diverged:
+            lines += [
+                "",
+                "Runs frozen by fault isolation (diverged) during the run: "
+                + ", ".join(diverged)
+                + ".",
+            ]
     if all_effects:
         with (out / "effects.csv").open("w", newline="") as f:
             writer = csv.DictWriter(f, list(all_effects[0]))
@@ -127,3 +141,14 @@ def write_report(
     tables = out / "tables.md"
     tables.write_text("\n".join(lines) + "\n")
     return tables
+
+
+def _frozen_runs(out: pathlib.Path, study: Mapping) -> dict[str, int]:
+    """``{arm: runs frozen}`` from the programs' summaries (the sweep's)."""
+    counts: dict[str, int] = {}
+    for program in study["programs"]:
+        path = out / f"{program['name']}_summary.json"
+        if path.exists():
+            for name in json.loads(path.read_text()).get("faulted_learners", []):
+                counts[name] = counts.get(name, 0) + 1
+    return counts
