@@ -78,6 +78,14 @@ def add_flags(p):
         help="episode length of --env paper (default dotRL's 500)",
     )
     p.add_argument(
+        "--physics",
+        choices=("auto", "xla", "pallas"),
+        default="auto",
+        help="--env paper's physics: xla (the reference), pallas (the fused "
+        "control step) or auto (pallas on a GPU, where it is 16x faster at 50 "
+        "environments, docs/paper_cheetah.md; xla elsewhere)",
+    )
+    p.add_argument(
         "--env-steps",
         type=positive_int,
         help="environment steps per learner (default: the size's, or the time "
@@ -114,7 +122,12 @@ def make_env(args, time_scale):
         from acerjax.envs.paper_cheetah import PaperHalfCheetah
         from acerjax.envs.paper_cheetah.env import EPISODE_STEPS
 
-        return PaperHalfCheetah(max_steps=args.episode_steps or EPISODE_STEPS)
+        physics = args.physics
+        if physics == "auto":
+            physics = "pallas" if jax.default_backend() == "gpu" else "xla"
+        return PaperHalfCheetah(
+            max_steps=args.episode_steps or EPISODE_STEPS, physics=physics
+        )
     from acerjax.envs.cheetah import HalfCheetah
 
     return HalfCheetah.from_time_scale(
@@ -138,6 +151,8 @@ def build_config(args, size):
             raise ValueError("argument --time-scale: applies to --env mjx only")
         config = paper_half_cheetah_preset(make_env(args, None), **learner)
     else:
+        if args.physics != "auto":
+            raise ValueError("argument --physics: applies to --env paper only")
         if args.episode_steps is not None:
             raise ValueError("argument --episode-steps: applies to --env paper only")
         time_scale = pick(args, size, "time_scale")

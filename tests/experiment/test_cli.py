@@ -120,6 +120,10 @@ def test_cheetah_time_scale_and_backend_reach_the_env():
     config = module.build_config(args, module.SIZES["small"])
     assert (config.env.backend, config.env.frame_skip) == ("c", 5)
     assert (config.num_env_steps, config.max_episodes) == (1_000_000, 1000)
+    # --physics is the paper env's (the fused control step or the XLA port).
+    args = p.parse_args(["--physics", "pallas"])
+    with pytest.raises(ValueError, match="--physics: applies to --env paper only"):
+        module.build_config(args, module.SIZES["small"])
 
 
 def test_replay_impl_reaches_the_learner_config(octopus, capsys):
