@@ -78,6 +78,15 @@ def add_flags(p):
         help="episode length of --env paper (default dotRL's 500)",
     )
     p.add_argument(
+        "--c-threads",
+        type=positive_int,
+        default=1,
+        help="--backend c: host threads stepping the batch (same results for "
+        "any number; on a card's 16-core host, 16 threads run the default "
+        "solver at 0.90 ms per control step for 50 environments, "
+        "docs/bench_cheetah_solver.md)",
+    )
+    p.add_argument(
         "--physics",
         choices=("auto", "xla", "pallas"),
         default="auto",
@@ -135,6 +144,7 @@ def make_env(args, time_scale):
         solver_iterations=args.solver_iterations,
         ls_iterations=args.ls_iterations,
         backend=args.backend,
+        c_threads=args.c_threads,
     )
 
 

@@ -116,9 +116,12 @@ def test_cheetah_time_scale_and_backend_reach_the_env():
     )
     # The small size's 20 000 steps in a table with room for the paper's 3500.
     assert (config.num_env_steps, config.max_episodes) == (20_000, 3500)
-    args = p.parse_args(["--env-steps", "1000000", "--backend", "c"])
+    args = p.parse_args(
+        ["--env-steps", "1000000", "--backend", "c", "--c-threads", "3"]
+    )
     config = module.build_config(args, module.SIZES["small"])
     assert (config.env.backend, config.env.frame_skip) == ("c", 5)
+    assert config.env.c_engine.threads == 3
     assert (config.num_env_steps, config.max_episodes) == (1_000_000, 1000)
     # --physics is the paper env's (the fused control step or the XLA port).
     args = p.parse_args(["--physics", "pallas"])
