@@ -73,11 +73,16 @@ def test_distribution_test_and_table():
         "x": {m: a / 100 for m in fx.METRICS},
     }
     found = fx.effects(runs, "ref", ["x", "missing"], distribution=True)
-    assert [f.metric for f in found] == list(fx.METRICS)
+    assert [f.metric for f in found] == list(fx.METRICS) * 2
+    # A setting without runs in the stage (all diverged) is named, n = 0.
+    missing = found[len(fx.METRICS) :]
+    assert {(f.setting, f.n, f.verdict) for f in missing} == {
+        ("missing", 0, "no run has a value in the stage")
+    }
     table = fx.markdown_table(found, digits={"success": 3})
     lines = table.splitlines()
     assert lines[0].endswith("| Welch p | KS p | conclusion |")
-    assert len(lines) == 2 + len(fx.METRICS)
+    assert len(lines) == 2 + 2 * len(fx.METRICS)
     assert "| x | success ratio | 10/10 | 0.045 | 1.045 | -1.000 [" in lines[2]
     rows = fx.effects_csv_rows("q", found)
     assert rows[0]["question"] == "q" and rows[0]["verdict"] == "lower"
