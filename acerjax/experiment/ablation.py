@@ -60,7 +60,7 @@ from typing import Any
 from acerjax.acer.config import AcerConfig, AcerHParams, check_int
 from acerjax.acer.sweep import setting_name, stack_hparams
 from acerjax.optim import FixedPointHyperParams
-from acerjax.optim.fixed_point import OPTION_CHOICES
+from acerjax.optim.fixed_point_options import OPTION_CHOICES
 
 _MODULES = ("actor_fixed_point", "critic_fixed_point")
 _FP_FIELDS = tuple(f.name for f in dataclasses.fields(FixedPointHyperParams))

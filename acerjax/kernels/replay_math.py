@@ -25,7 +25,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from acerjax.optim.fixed_point import period_end_scale
+from acerjax.optim.fixed_point_options import period_end_scale
 
 _HIGHEST = jax.lax.Precision.HIGHEST
 _TINY = float(jnp.finfo(jnp.float32).tiny)
@@ -76,7 +76,7 @@ class FixedPointLeaves(NamedTuple):
     period_growth: jax.Array
     eps: jax.Array
     min_step_size: jax.Array
-    scaling: jax.Array  # the options' codes (acerjax.optim.OPTION_CHOICES)
+    scaling: jax.Array  # the options' codes (fixed_point_options.OPTION_CHOICES)
     hbar_floor: jax.Array
     increment: jax.Array
 

@@ -54,3 +54,13 @@ def describe(tree: Any) -> str:
         is_leaf=is_masked,
     )
     return str(shapes)
+
+
+def select(pred: jax.Array, on_true: Any, on_false: Any) -> jax.Array:
+    """``jnp.where`` for a scalar predicate as one ``select`` primitive (jnp.where
+    adds a nested jit per call, which only slows compilation)."""
+    dtype = jnp.result_type(on_true, on_false)  # Python scalars stay weak
+    on_true, on_false = jnp.broadcast_arrays(
+        jnp.asarray(on_true, dtype), jnp.asarray(on_false, dtype)
+    )
+    return jax.lax.select(jnp.broadcast_to(pred, on_false.shape), on_true, on_false)

@@ -25,7 +25,7 @@ Pure path: :func:`fixed_point_init` / :func:`fixed_point_step` with a
 from __future__ import annotations
 
 import numbers
-from typing import Any, Literal, NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -33,21 +33,22 @@ import optax
 from flax import struct
 
 from acerjax.optim._eager_checks import warn_on_misuse
-from acerjax.optim._tree import STAT_DTYPE, acc_dtype, describe, is_masked, tree_sums
+from acerjax.optim._tree import (
+    STAT_DTYPE,
+    acc_dtype,
+    describe,
+    is_masked,
+    select,
+    tree_sums,
+)
+from acerjax.optim.fixed_point_options import (
+    OPTION_CHOICES,
+    HbarFloor,
+    Increment,
+    Scaling,
+    period_end_scale,
+)
 
-Scaling = Literal["max", "decay", "current"]
-HbarFloor = Literal["sq_norm", "scaled"]
-Increment = Literal["rel", "exp"]
-
-_SCALINGS = ("max", "decay", "current")
-_HBAR_FLOORS = ("sq_norm", "scaled")
-_INCREMENTS = ("rel", "exp")
-OPTION_CHOICES = {
-    "scaling": _SCALINGS,
-    "hbar_floor": _HBAR_FLOORS,
-    "increment": _INCREMENTS,
-}
-"""The reconstructed options and their choices; a choice's code is its index."""
 _TINY = float(jnp.finfo(jnp.float32).tiny)
 
 
@@ -168,75 +169,8 @@ def _f32(x: jax.typing.ArrayLike) -> jax.Array:
     return jnp.asarray(x).astype(STAT_DTYPE)
 
 
-def _where(pred: jax.Array, on_true: Any, on_false: Any) -> jax.Array:
-    """``jnp.where`` for a scalar predicate as one ``select`` primitive (jnp.where
-    adds a nested jit per call, which only slows compilation)."""
-    dtype = jnp.result_type(on_true, on_false)  # Python scalars stay weak
-    on_true, on_false = jnp.broadcast_arrays(
-        jnp.asarray(on_true, dtype), jnp.asarray(on_false, dtype)
-    )
-    return jax.lax.select(jnp.broadcast_to(pred, on_false.shape), on_true, on_false)
-
-
 def _zeros_acc(params: Any) -> Any:
     return jax.tree.map(lambda p: jnp.zeros(p.shape, acc_dtype(p.dtype)), params)
-
-
-def _choose(name: str, option: Any, branches: tuple) -> Any:
-    """``branches[i]`` for the choice of index i of option ``name``.
-
-    A name picks its branch now (only that formula is traced); a code, the
-    choice's index (an array, maybe traced), picks it with selects: every
-    branch is computed and the result is bitwise the picked branch's.
-    """
-    if isinstance(option, str):
-        return branches[OPTION_CHOICES[name].index(option)]
-    code = jnp.asarray(option)
-    out = branches[-1]
-    for i in range(len(branches) - 2, -1, -1):
-        out = _where(code == i, branches[i], out)
-    return out
-
-
-def period_end_scale(
-    s_sq: jax.Array,
-    delta: jax.Array,
-    scale: jax.Array,
-    alpha1: jax.Array,
-    *,
-    scaling: Any,
-    hbar_floor: Any,
-    increment: Any,
-) -> tuple[jax.Array, jax.Array]:
-    """Lines 24–26 [reconstructed]: the step-size factor and the new h̄.
-
-    Args:
-      s_sq: ‖G*‖² at the period's end.
-      delta: Δ of eqs. 15–16.
-      scale: h̄ so far (0 before the first period end).
-      alpha1: α₁.
-      scaling, hbar_floor, increment: the options, names or codes
-        (:class:`FixedPointHyperParams`).
-
-    Returns:
-      ``(factor, new_scale)``: β is multiplied by ``factor`` at a period end
-      and h̄ becomes ``new_scale``. Scalars only: the fused replay kernel
-      (:mod:`acerjax.kernels.replay_math`) calls it too.
-    """
-    tiny = jnp.asarray(_TINY, STAT_DTYPE)
-    s_scaled = s_sq / (1.0 - alpha1)
-    # Line 24: keep h̄ from being tiny (h̄ = 0 before any end).
-    hbar = jnp.maximum(scale, _choose("hbar_floor", hbar_floor, (s_sq, s_scaled)))
-    # Line 25: a relative increment scaled by h̄.
-    ratio = delta / jnp.maximum(hbar, tiny)
-    factor = _choose("increment", increment, (1.0 + ratio, jnp.exp(ratio)))
-    # Line 26 (and its annealing variants).
-    new_scale = _choose(
-        "scaling",
-        scaling,
-        (jnp.maximum(hbar, s_scaled), jnp.maximum(alpha1 * hbar, s_scaled), s_scaled),
-    )
-    return factor, new_scale
 
 
 def fixed_point_init(
@@ -348,15 +282,15 @@ def fixed_point_step(
     # A non-finite sample must not poison L/M, L'/M' forever (they only decay).
     finite = jnp.isfinite(gs_sq) & jnp.isfinite(gs_cross)
     n_old = state.count.astype(STAT_DTYPE)
-    sq_sum = state.sq_norm_sum + _where(finite, gs_sq, 0.0)
+    sq_sum = state.sq_norm_sum + select(finite, gs_sq, 0.0)
     sq_weight = state.sq_norm_weight + finite.astype(STAT_DTYPE)
-    cross_sum = state.cross_sum + _where(finite, gs_cross, 0.0)
-    cross_weight = state.cross_weight + _where(finite, n_old, 0.0)
+    cross_sum = state.cross_sum + select(finite, gs_cross, 0.0)
+    cross_weight = state.cross_weight + select(finite, n_old, 0.0)
 
     peak = jnp.maximum(state.peak_anchor_sq_norm, s_sq)
 
     # Line 19, NaN-safe: `not (d <= κh)` also fires on NaN/inf.
-    kappa = _where(state.num_periods < k0, _f32(hp.kappa0), 1.0)
+    kappa = select(state.num_periods < k0, _f32(hp.kappa0), 1.0)
     unstable = ~(d_sq <= kappa * peak) | ~jnp.isfinite(peak)
 
     # Lines 21-22: end of period (eq. 13), never before n_min samples.
@@ -385,11 +319,11 @@ def fixed_point_step(
     reset = halve | advance
 
     beta_old = state.step_size
-    beta = _where(halve, 0.5 * beta_old, beta_old)
-    beta = _where(advance, beta_old * factor, beta)
+    beta = select(halve, 0.5 * beta_old, beta_old)
+    beta = select(advance, beta_old * factor, beta)
     beta = jnp.maximum(beta, _f32(hp.min_step_size))
 
-    keep = lambda x: _where(advance, a2 * x, x)  # lines 27-28
+    keep = lambda x: select(advance, a2 * x, x)  # lines 27-28
     num_periods = state.num_periods + advance.astype(jnp.int32)
     # θ* := θ after the k₀ data-collection periods (before: θ* stays θ₀).
     move = advance & (num_periods > k0)
@@ -397,25 +331,25 @@ def fixed_point_step(
     def next_anchor(anchor, g):
         dt = acc_dtype(anchor.dtype)
         theta = anchor.astype(dt) - beta_old.astype(dt) * g
-        return _where(move, theta.astype(anchor.dtype), anchor)
+        return select(move, theta.astype(anchor.dtype), anchor)
 
-    zero_if_reset = lambda x: _where(reset, jnp.zeros_like(x), x)
+    zero_if_reset = lambda x: select(reset, jnp.zeros_like(x), x)
     new_state = FixedPointState(
         anchor=jax.tree.map(next_anchor, state.anchor, grad_sum),
         step_size=beta,
         grad_sum=jax.tree.map(zero_if_reset, grad_sum),
         anchor_grad_sum=jax.tree.map(zero_if_reset, anchor_grad_sum),
-        count=_where(reset, 0, count).astype(jnp.int32),
-        peak_anchor_sq_norm=_where(reset, 0.0, peak).astype(STAT_DTYPE),
+        count=select(reset, 0, count).astype(jnp.int32),
+        peak_anchor_sq_norm=select(reset, 0.0, peak).astype(STAT_DTYPE),
         sq_norm_sum=keep(sq_sum),
         sq_norm_weight=keep(sq_weight),
         cross_sum=keep(cross_sum),
         cross_weight=keep(cross_weight),
-        prev_period_length=_where(advance, n, state.prev_period_length),
+        prev_period_length=select(advance, n, state.prev_period_length),
         num_periods=num_periods,
-        scale=_where(advance, new_hbar, state.scale).astype(STAT_DTYPE),
+        scale=select(advance, new_hbar, state.scale).astype(STAT_DTYPE),
         num_halvings=state.num_halvings + halve.astype(jnp.int32),
-        scale_ratio=_where(
+        scale_ratio=select(
             advance, s_scaled / jnp.maximum(new_hbar, tiny), state.scale_ratio
         ).astype(STAT_DTYPE),
     )

@@ -18,7 +18,8 @@ from acerjax.optim import (
     fixed_point_params,
     fixed_point_step,
 )
-from acerjax.optim.fixed_point import OPTION_CHOICES, check_hyperparams
+from acerjax.optim.fixed_point import check_hyperparams
+from acerjax.optim.fixed_point_options import OPTION_CHOICES
 
 CURVATURE = jnp.array([1.0, 8.0, 30.0])
 COMBINATIONS = list(itertools.product(*OPTION_CHOICES.values()))  # 12
