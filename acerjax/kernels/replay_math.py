@@ -25,10 +25,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from acerjax.optim._tree import TINY
 from acerjax.optim.fixed_point_options import period_end_scale
 
 _HIGHEST = jax.lax.Precision.HIGHEST
-_TINY = float(jnp.finfo(jnp.float32).tiny)
 _INF = float("inf")
 # Stands in for −inf in masked maxima (inf arithmetic is avoided in kernels).
 _NEG = -1e30
@@ -278,7 +278,7 @@ def fixed_point_update(
     too_long = count >= hp.period_growth * s.prev_period_length
     end = ~unstable & (count >= hp.n_min) & (informed | too_long)
 
-    c = cross / (s_sq * (1.0 + hp.eps) + _TINY)
+    c = cross / (s_sq * (1.0 + hp.eps) + TINY)
     delta = s_sq * (hp.alpha0 - (1.0 - c) * (1.0 - c))
     factor, new_hbar = period_end_scale(
         s_sq,
@@ -324,7 +324,7 @@ def fixed_point_update(
         scale=jnp.where(advance, new_hbar, s.scale),
         num_halvings=s.num_halvings + indicator(halve),
         scale_ratio=jnp.where(
-            advance, s_scaled / jnp.maximum(new_hbar, _TINY), s.scale_ratio
+            advance, s_scaled / jnp.maximum(new_hbar, TINY), s.scale_ratio
         ),
     )
     next_point = _map(lambda a, g: a - beta * g, anchor, grad_sum)

@@ -16,6 +16,8 @@ import jax.numpy as jnp
 import optax
 
 STAT_DTYPE = jnp.float32
+TINY = float(jnp.finfo(STAT_DTYPE).tiny)
+"""The smallest normal float32: the floor of the method's divisors."""
 
 
 def acc_dtype(dtype: jax.typing.DTypeLike) -> jnp.dtype:

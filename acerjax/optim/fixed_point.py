@@ -35,6 +35,7 @@ from flax import struct
 from acerjax.optim._eager_checks import warn_on_misuse
 from acerjax.optim._tree import (
     STAT_DTYPE,
+    TINY,
     acc_dtype,
     describe,
     is_masked,
@@ -48,8 +49,6 @@ from acerjax.optim.fixed_point_options import (
     Scaling,
     period_end_scale,
 )
-
-_TINY = float(jnp.finfo(jnp.float32).tiny)
 
 
 class FixedPointState(NamedTuple):
@@ -261,7 +260,7 @@ def fixed_point_step(
     a0, a1, a2 = _f32(hp.alpha0), _f32(hp.alpha1), _f32(hp.alpha2)
     k0 = jnp.asarray(hp.k0).astype(jnp.int32)
     n_min = jnp.asarray(hp.n_min).astype(jnp.int32)
-    tiny = jnp.asarray(_TINY, STAT_DTYPE)
+    tiny = jnp.asarray(TINY, STAT_DTYPE)
 
     # Lines 13-16: the period sums.
     count = state.count + 1

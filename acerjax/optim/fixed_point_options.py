@@ -17,7 +17,7 @@ from typing import Any, Literal
 import jax
 import jax.numpy as jnp
 
-from acerjax.optim._tree import STAT_DTYPE, select
+from acerjax.optim._tree import STAT_DTYPE, TINY, select
 
 Scaling = Literal["max", "decay", "current"]
 HbarFloor = Literal["sq_norm", "scaled"]
@@ -29,8 +29,6 @@ OPTION_CHOICES = {
     "increment": ("rel", "exp"),
 }
 """The reconstructed options and their choices; a choice's code is its index."""
-
-_TINY = float(jnp.finfo(jnp.float32).tiny)
 
 
 def _choose(name: str, option: Any, branches: tuple) -> Any:
@@ -74,7 +72,7 @@ def period_end_scale(
       and h̄ becomes ``new_scale``. Scalars only: the fused replay kernel
       (:mod:`acerjax.kernels.replay_math`) calls it too.
     """
-    tiny = jnp.asarray(_TINY, STAT_DTYPE)
+    tiny = jnp.asarray(TINY, STAT_DTYPE)
     s_scaled = s_sq / (1.0 - alpha1)
     # Line 24: keep h̄ from being tiny (h̄ = 0 before any end).
     hbar = jnp.maximum(scale, _choose("hbar_floor", hbar_floor, (s_sq, s_scaled)))
