@@ -16,13 +16,17 @@ half-cheetah), vmapped over 1, 10, 50 and 100 learners, each timed as a
   the drop-in that converts the learner's ``AgentState`` in and out each
   environment step (timed at the first learner count only, one environment
   step per call).
+* ``chunked_CxW``: :func:`acerjax.kernels.replay_chunked.chunked_replay_loop`
+  (the drop-in, conversions included) with C hidden units per program and W
+  warps, one entry per ``--chunked`` setting.
 * ``floor``: ``comp_steps`` bare two-gradient SGD updates of the same
   perceptrons (actor −ln π(a|s), critic ½(V(s) − r)²) on one sample each.
 
 At the first learner count of each preset, one environment step of
-``fused_convert`` is compared with ``xla`` from the same state
-(``max_scaled_diff`` = max |fused − xla| / (1 + |xla|) over the learners'
-parameters and fixed-point states: the GPU kernel's arithmetic, TF32 or
+``fused_convert`` and of the first ``chunked_CxW`` is compared with ``xla``
+from the same state (``max_scaled_diff``, ``chunked_CxW_max_scaled_diff``:
+max |kernel − xla| / (1 + |xla|) over the learners' parameters and
+fixed-point states: the GPU kernel's arithmetic, TF32 or
 not, shows here). Achieved FLOP/s and bytes/s of the fused kernel
 use the budget of :mod:`acerjax.kernels.replay` with the rows the draws
 actually evaluate. Rows are written to ``--json`` as they are measured; a
@@ -74,6 +78,7 @@ from acerjax.acer.replay import ReplayBuffer
 from acerjax.acer.replay_step import WINDOW_BLOCK
 from acerjax.envs.base import DiscreteActions
 from acerjax.kernels.replay import fused_replay
+from acerjax.kernels.replay_chunked import chunked_replay_loop, make_chunked_spec
 from acerjax.kernels.replay_layout import (
     fused_replay_loop,
     hyper_vector,
@@ -118,8 +123,17 @@ def filled_buffers(sizes: Sizes, layout: TransitionLayout, key, learners: int):
     )
 
 
-def make_programs(sizes: Sizes, learners: int, env_steps: int, interpret: bool):
-    """Jitted scans over ``env_steps`` environment steps, and their inputs."""
+def make_programs(
+    sizes: Sizes,
+    learners: int,
+    env_steps: int,
+    interpret: bool,
+    chunked: tuple[tuple[int, int], ...] = (),
+):
+    """Jitted scans over ``env_steps`` environment steps, and their inputs.
+
+    ``chunked``: ``(chunk, num_warps)`` settings of the chunked replay.
+    """
     policy = make_policy(sizes.action_space)
     nets = make_acer_networks(
         sizes.observation_size,
@@ -227,6 +241,28 @@ def make_programs(sizes: Sizes, learners: int, env_steps: int, interpret: bool):
 
         return jax.lax.scan(env_step, params, None, length=env_steps)[0]
 
+    def make_chunked(chunk, warps):
+        cspec = make_chunked_spec(
+            nets,
+            policy,
+            k_max=k_max,
+            capacity=sizes.buffer_size,
+            num_steps=S,
+            chunk=chunk,
+            num_warps=warps,
+        )
+
+        def run(agents, buffers, bits):
+            def env_step(agents, b):
+                out, _ = chunked_replay_loop(
+                    cspec, nets, agents, buffers, b, num, hps, interpret=interpret
+                )
+                return out, None
+
+            return jax.lax.scan(env_step, agents, bits)[0]
+
+        return jax.jit(run)
+
     fused_state = jax.jit(jax.vmap(lambda a: pack_agent(spec, nets, a)))(agents)
     programs = {
         **{
@@ -236,6 +272,10 @@ def make_programs(sizes: Sizes, learners: int, env_steps: int, interpret: bool):
         "fused": (jax.jit(fused), (fused_state, buffers, bits)),
         "fused_convert": (jax.jit(fused_convert), (agents, buffers, bits)),
         "floor": (jax.jit(floor), (agents, buffers, bits)),
+        **{
+            f"chunked_{c}x{w}": (make_chunked(c, w), (agents, buffers, bits))
+            for c, w in chunked
+        },
     }
     rows_per_step = _rows_evaluated(bits, buffers, hps.rho, k_max, spec.block_rows)
     return programs, spec, rows_per_step
@@ -314,6 +354,11 @@ def main() -> None:
     parser.add_argument(
         "--programs", default="fused,xla,xla_block8,floor,fused_convert"
     )
+    parser.add_argument(
+        "--chunked",
+        default="32x4",
+        help="chunked replay settings CxW (hidden units per program x warps)",
+    )
     parser.add_argument("--deadline", type=float, default=float("inf"))
     parser.add_argument("--interpret", action="store_true")
     parser.add_argument("--json", default=None)
@@ -341,7 +386,16 @@ def main() -> None:
             with open(args.json, "w") as f:
                 json.dump(dict(meta=meta, rows=rows), f, indent=2)
 
+    chunked = tuple(
+        tuple(int(v) for v in setting.split("x")) for setting in args.chunked.split(",")
+    )
     names = args.programs.split(",")
+    names += [f"chunked_{c}x{w}" for c, w in chunked if "chunked" in names]
+    names = [name for name in names if name != "chunked"]
+    # Compared with xla after one environment step: the fused drop-in and
+    # the first chunked setting.
+    first_chunked = [n for n in names if n.startswith("chunked_")][:1]
+    drop_ins = [n for n in names if n == "fused_convert"] + first_chunked
 
     def timed(row, name, fn, inputs, env_steps):
         """Compile, time, record ``{name}_s`` per environment step; the output."""
@@ -367,7 +421,7 @@ def main() -> None:
                 print(f"# deadline: skipping {preset} learners={n}", flush=True)
                 continue
             programs, spec, rows_eval = make_programs(
-                sizes, n, args.env_steps, args.interpret
+                sizes, n, args.env_steps, args.interpret, chunked
             )
             row = dict(preset=preset, learners=n, comp_steps=sizes.comp_steps)
             row["rows_per_replay_step"] = rows_eval
@@ -379,18 +433,23 @@ def main() -> None:
                 fn, inputs = programs[name]
                 timed(row, name, fn, inputs, args.env_steps)
             late = time.perf_counter() - start > args.deadline
-            if "fused_convert" in names and n == learners[0] and not late:
-                # One environment step of the drop-in and of the reference
-                # from the same state: their difference, and the drop-in's
-                # time (conversions included).
-                one, _, _ = make_programs(sizes, n, 1, args.interpret)
-                fn, inputs = one["fused_convert"]
-                got = timed(row, "fused_convert", fn, inputs, 1)
+            if drop_ins and n == learners[0] and not late:
+                # One environment step of each drop-in and of the reference
+                # from the same state: their difference (and the fused
+                # drop-in's time, conversions included).
+                one, _, _ = make_programs(sizes, n, 1, args.interpret, chunked)
                 ref = one["xla"][0](*one["xla"][1])
-                row["max_scaled_diff"] = max_scaled_diff(got, ref)
                 row["xla_state_finite"] = bool(
                     all(bool(jnp.all(jnp.isfinite(x))) for x in _params(ref))
                 )
+                for name in drop_ins:
+                    fn, inputs = one[name]
+                    if name == "fused_convert":
+                        got = timed(row, name, fn, inputs, 1)
+                        row["max_scaled_diff"] = max_scaled_diff(got, ref)
+                    else:
+                        got = fn(*inputs)
+                        row[f"{name}_max_scaled_diff"] = max_scaled_diff(got, ref)
             if "fused_s" in row:
                 flops, params = flops_per_replay_step(spec, rows_eval)
                 total = flops * sizes.comp_steps * n
@@ -398,7 +457,7 @@ def main() -> None:
                 moved = n * (2 * 16 * params + 2 * rows_eval * spec.row_size * 4)
                 row["fused_flops_per_s"] = total / row["fused_s"]
                 row["fused_bytes_per_s"] = moved / row["fused_s"]
-            for name in ("xla", "xla_block8", "fused", "fused_convert"):
+            for name in (n for n in names if n != "floor"):
                 if f"{name}_s" in row and "floor_s" in row:
                     row[f"{name}_over_floor"] = row[f"{name}_s"] / row["floor_s"]
             rows.append(row)

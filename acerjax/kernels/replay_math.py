@@ -238,30 +238,58 @@ def _tree_sum(fn, *trees) -> jax.Array:
     return total
 
 
-def _map(fn, *trees) -> Perceptron:
-    return Perceptron(*(fn(*leaves) for leaves in zip(*trees, strict=True)))
+def _map_leaves(fn, *trees) -> tuple:
+    """``fn`` leaf by leaf over matching tuples of tiles."""
+    return tuple(fn(*leaves) for leaves in zip(*trees, strict=True))
 
 
-def fixed_point_update(
-    net: NetState,
-    grads: Perceptron,
-    grads_at_anchor: Perceptron,
-    hp: FixedPointLeaves,
-) -> tuple[Perceptron, NetState]:
-    """FP_LOOP(g*, g): ``acerjax.optim.fixed_point_step`` on padded tiles.
+class FixedPointSums(NamedTuple):
+    """The five squared norms and inner products one fixed-point step needs.
 
-    Returns ``(θ_next, state)`` with θ_next = θ* − βG of the new state; the
-    state's ``params`` are left for :func:`step_rule` to set.
+    Sums over every parameter (float32 ``[]``); they add over disjoint parts
+    of the parameters, so a kernel can form them piece by piece
+    (:func:`fixed_point_sums` of each piece, added).
     """
-    s = net.scalars
+
+    gs_sq: jax.Array  # |g*|²
+    gs_cross: jax.Array  # ⟨g*, G*⟩ before the step
+    s_sq: jax.Array  # |G* + g*|²
+    d_sq: jax.Array  # |(G + g) − (G* + g*)|²
+    cross: jax.Array  # ⟨G* + g*, G + g⟩
+
+
+class FixedPointMove(NamedTuple):
+    """The decisions of one fixed-point step (scalars) that move the tiles."""
+
+    move: jax.Array  # the anchor moves: θ* ← θ* − β_old G
+    reset: jax.Array  # G, G* restart at 0
+    beta_old: jax.Array
+    beta: jax.Array
+
+
+def fixed_point_sums(grad_sum, anchor_grad_sum, grads, grads_at_anchor):
+    """:class:`FixedPointSums` over the leaves given (tuples of matching tiles)."""
+    new_sum = _map_leaves(jnp.add, grad_sum, grads)
+    new_anchor_sum = _map_leaves(jnp.add, anchor_grad_sum, grads_at_anchor)
+    return FixedPointSums(
+        gs_sq=_tree_sum(lambda a: a * a, grads_at_anchor),
+        gs_cross=_tree_sum(jnp.multiply, grads_at_anchor, anchor_grad_sum),
+        s_sq=_tree_sum(lambda a: a * a, new_anchor_sum),
+        d_sq=_tree_sum(lambda a, b: (a - b) * (a - b), new_sum, new_anchor_sum),
+        cross=_tree_sum(jnp.multiply, new_anchor_sum, new_sum),
+    )
+
+
+def add_sums(a: FixedPointSums, b: FixedPointSums) -> FixedPointSums:
+    return FixedPointSums(*(x + y for x, y in zip(a, b, strict=True)))
+
+
+def fixed_point_scalars(
+    s: FixedPointScalars, sums: FixedPointSums, hp: FixedPointLeaves
+) -> tuple[FixedPointScalars, FixedPointMove]:
+    """The scalar half of FP_LOOP(g*, g): the new scalars and the tiles' moves."""
     count = s.count + 1.0
-    grad_sum = _map(jnp.add, net.grad_sum, grads)
-    anchor_grad_sum = _map(jnp.add, net.anchor_grad_sum, grads_at_anchor)
-    gs_sq = _tree_sum(lambda a: a * a, grads_at_anchor)
-    gs_cross = _tree_sum(jnp.multiply, grads_at_anchor, net.anchor_grad_sum)
-    s_sq = _tree_sum(lambda a: a * a, anchor_grad_sum)
-    d_sq = _tree_sum(lambda a, b: (a - b) * (a - b), grad_sum, anchor_grad_sum)
-    cross = _tree_sum(jnp.multiply, anchor_grad_sum, grad_sum)
+    gs_sq, gs_cross, s_sq, d_sq, cross = sums
 
     finite = is_finite(gs_sq) & is_finite(gs_cross)
     sq_sum = s.sq_norm_sum + jnp.where(finite, gs_sq, 0.0)
@@ -306,11 +334,6 @@ def fixed_point_update(
 
     num_periods = s.num_periods + indicator(advance)
     move = advance & (num_periods > hp.k0)
-    anchor = _map(
-        lambda a, g: jnp.where(move, a - beta_old * g, a), net.anchor, grad_sum
-    )
-    grad_sum = _map(lambda g: jnp.where(reset, 0.0, g), grad_sum)
-    anchor_grad_sum = _map(lambda g: jnp.where(reset, 0.0, g), anchor_grad_sum)
     scalars = FixedPointScalars(
         step_size=beta,
         count=jnp.where(reset, 0.0, count),
@@ -327,8 +350,69 @@ def fixed_point_update(
             advance, s_scaled / jnp.maximum(new_hbar, TINY), s.scale_ratio
         ),
     )
-    next_point = _map(lambda a, g: a - beta * g, anchor, grad_sum)
-    return next_point, NetState(net.params, anchor, grad_sum, anchor_grad_sum, scalars)
+    return scalars, FixedPointMove(move, reset, beta_old, beta)
+
+
+def fixed_point_tiles(anchor, grad_sum, anchor_grad_sum, grads, grads_at_anchor, mv):
+    """The elementwise half of FP_LOOP: ``(θ_next, θ*, G, G*)`` after the step.
+
+    Any matching tuples of tiles (whole networks or pieces of them).
+    """
+    grad_sum = _map_leaves(jnp.add, grad_sum, grads)
+    anchor_grad_sum = _map_leaves(jnp.add, anchor_grad_sum, grads_at_anchor)
+    anchor = _map_leaves(
+        lambda a, g: jnp.where(mv.move, a - mv.beta_old * g, a), anchor, grad_sum
+    )
+    grad_sum = _map_leaves(lambda g: jnp.where(mv.reset, 0.0, g), grad_sum)
+    anchor_grad_sum = _map_leaves(
+        lambda g: jnp.where(mv.reset, 0.0, g), anchor_grad_sum
+    )
+    next_point = _map_leaves(lambda a, g: a - mv.beta * g, anchor, grad_sum)
+    return next_point, anchor, grad_sum, anchor_grad_sum
+
+
+def fixed_point_update(
+    net: NetState,
+    grads: Perceptron,
+    grads_at_anchor: Perceptron,
+    hp: FixedPointLeaves,
+) -> tuple[Perceptron, NetState]:
+    """FP_LOOP(g*, g): ``acerjax.optim.fixed_point_step`` on padded tiles.
+
+    Returns ``(θ_next, state)`` with θ_next = θ* − βG of the new state; the
+    state's ``params`` are left for :func:`step_rule` to set.
+    """
+    sums = fixed_point_sums(net.grad_sum, net.anchor_grad_sum, grads, grads_at_anchor)
+    scalars, mv = fixed_point_scalars(net.scalars, sums, hp)
+    next_point, anchor, grad_sum, anchor_grad_sum = fixed_point_tiles(
+        net.anchor, net.grad_sum, net.anchor_grad_sum, grads, grads_at_anchor, mv
+    )
+    wrap = Perceptron._make
+    return wrap(next_point), NetState(
+        net.params, wrap(anchor), wrap(grad_sum), wrap(anchor_grad_sum), scalars
+    )
+
+
+def step_rule_tiles(points, fp_points, grads, step_size, use_fixed_point):
+    """The tiles of :func:`step_rule`: ``(θ, θ*, G, G*)`` after the step.
+
+    ``points`` = (θ, θ*, G, G*) before, ``fp_points`` = (θ_next, θ*, G, G*)
+    of :func:`fixed_point_tiles`: tuples of matching tiles.
+    """
+    params, anchor, grad_sum, anchor_grad_sum = points
+    next_point, fp_anchor, fp_grad_sum, fp_anchor_grad_sum = fp_points
+
+    def pick(a, b):
+        return jnp.where(use_fixed_point, a, b)
+
+    fp_params = _map_leaves(lambda p, n: p + (n - p), params, next_point)
+    sgd_params = _map_leaves(lambda p, g: p - step_size * g, params, grads)
+    return (
+        _map_leaves(pick, fp_params, sgd_params),
+        _map_leaves(pick, fp_anchor, anchor),
+        _map_leaves(pick, fp_grad_sum, grad_sum),
+        _map_leaves(pick, fp_anchor_grad_sum, anchor_grad_sum),
+    )
 
 
 def step_rule(
@@ -346,19 +430,16 @@ def step_rule(
     transform's update); a constant learner keeps its fixed-point state.
     """
     next_point, fp = fixed_point_update(net, grads, grads_at_anchor, hp)
-    fp_params = _map(lambda p, n: p + (n - p), net.params, next_point)
-    sgd_params = _map(lambda p, g: p - step_size * g, net.params, grads)
-
-    def pick(a, b):
-        return jnp.where(use_fixed_point, a, b)
-
+    points = (net.params, net.anchor, net.grad_sum, net.anchor_grad_sum)
+    fp_points = (next_point, fp.anchor, fp.grad_sum, fp.anchor_grad_sum)
+    new = step_rule_tiles(points, fp_points, grads, step_size, use_fixed_point)
     return NetState(
-        params=_map(pick, fp_params, sgd_params),
-        anchor=_map(pick, fp.anchor, net.anchor),
-        grad_sum=_map(pick, fp.grad_sum, net.grad_sum),
-        anchor_grad_sum=_map(pick, fp.anchor_grad_sum, net.anchor_grad_sum),
+        *(Perceptron._make(x) for x in new),
         scalars=FixedPointScalars(
-            *(pick(a, b) for a, b in zip(fp.scalars, net.scalars, strict=True))
+            *(
+                jnp.where(use_fixed_point, a, b)
+                for a, b in zip(fp.scalars, net.scalars, strict=True)
+            )
         ),
     )
 
