@@ -59,9 +59,9 @@ from acerjax.kernels.replay import (
     next_power_of_two,
 )
 from acerjax.kernels.replay_layout import (
-    hyper_vector,
+    loop_inputs,
+    one_learner,
     pack_agent,
-    replay_draws,
     unpack_agent,
 )
 
@@ -672,16 +672,10 @@ def chunked_replay_loop(
     Returns:
       ``(agents, ok [L])``, ``ok`` the learner's fault test of the new state.
     """
-    hyper = jax.vmap(hyper_vector)(hparams)
-    offsets, truncations = jax.vmap(
-        lambda b, x, rho: replay_draws(b, x, rho, spec.k_max)
-    )(buffers, bits, hparams.rho)
-    oldest = (buffers.position - buffers.size) % buffers.data.shape[-2]
+    hyper, meta, offsets, truncations = loop_inputs(
+        spec, buffers, bits, num_replays, hparams
+    )
     num_steps = bits.shape[1]
-    num_replays = jnp.minimum(num_replays, num_steps)
-    meta = jnp.stack(
-        [oldest, buffers.size, num_replays, jnp.zeros_like(oldest)], axis=-1
-    ).astype(jnp.int32)
     window = (buffers.data, meta, offsets, truncations)
     fused = jax.vmap(lambda a: pack_agent(spec, networks, a))(agents)
     first = jnp.zeros((1,), jnp.int32)
@@ -728,7 +722,14 @@ def chunked_replay_one(
     still shares each launch. ``bits`` is ``[S, 2]``, ``num_replays`` a
     scalar; returns ``(agent, ok)`` with ``ok`` a bool scalar.
     """
-    batched = jax.tree.map(lambda x: x[None], (agent, buffer, bits, num_replays))
-    hp = jax.tree.map(lambda x: jnp.asarray(x)[None], hparams)
-    agents, ok = chunked_replay_loop(spec, networks, *batched, hp, interpret=interpret)
-    return jax.tree.map(lambda x: x[0], agents), ok[0]
+    return one_learner(
+        chunked_replay_loop,
+        spec,
+        networks,
+        agent,
+        buffer,
+        bits,
+        num_replays,
+        hparams,
+        interpret=interpret,
+    )

@@ -213,6 +213,31 @@ def replay_draws(
     return offsets, truncations
 
 
+def loop_inputs(
+    spec: FusedReplaySpec,
+    buffers: ReplayBuffer,
+    bits: jax.Array,
+    num_replays: jax.Array,
+    hparams: AcerHParams,
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """The kernels' per-learner inputs: ``(hyper, meta, offsets, truncations)``.
+
+    ``hyper`` ``[L, 64]`` (:func:`hyper_vector`), ``meta`` ``[L, 4]`` int32
+    (oldest row, size, ν clipped to S, 0), and the (i, K) draws ``[L, S]``
+    of every replay step from ``bits`` ``[L, S, 2]``, as the reference.
+    """
+    hyper = jax.vmap(hyper_vector)(hparams)
+    offsets, truncations = jax.vmap(
+        lambda b, x, rho: replay_draws(b, x, rho, spec.k_max)
+    )(buffers, bits, hparams.rho)
+    oldest = (buffers.position - buffers.size) % buffers.data.shape[-2]
+    num_replays = jnp.minimum(num_replays, bits.shape[1])  # j < S always
+    meta = jnp.stack(
+        [oldest, buffers.size, num_replays, jnp.zeros_like(oldest)], axis=-1
+    ).astype(jnp.int32)
+    return hyper, meta, offsets, truncations
+
+
 def fused_replay_loop(
     spec: FusedReplaySpec,
     networks: AcerNetworks,
@@ -242,15 +267,9 @@ def fused_replay_loop(
       ``(agents, ok [L])``; ``ok`` is the learner's fault test of the new
       parameters and step-rule states (``all_finite`` and ``state_ok``).
     """
-    hyper = jax.vmap(hyper_vector)(hparams)
-    offsets, truncations = jax.vmap(
-        lambda b, x, rho: replay_draws(b, x, rho, spec.k_max)
-    )(buffers, bits, hparams.rho)
-    oldest = (buffers.position - buffers.size) % buffers.data.shape[-2]
-    num_replays = jnp.minimum(num_replays, bits.shape[1])  # j < S always
-    meta = jnp.stack(
-        [oldest, buffers.size, num_replays, jnp.zeros_like(oldest)], axis=-1
-    ).astype(jnp.int32)
+    hyper, meta, offsets, truncations = loop_inputs(
+        spec, buffers, bits, num_replays, hparams
+    )
     fused = jax.vmap(lambda a: pack_agent(spec, networks, a))(agents)
     fused, ok = fused_replay(
         spec,
@@ -284,15 +303,22 @@ def fused_replay_one(
     ``bits`` is ``[S, 2]``, ``num_replays`` a scalar; returns
     ``(agent, ok)`` with ``ok`` a bool scalar.
     """
-    batched = jax.tree.map(lambda x: x[None], (agent, buffer, bits, num_replays))
-    hp = jax.tree.map(lambda x: jnp.asarray(x)[None], hparams)
-    agents, ok = fused_replay_loop(
+    return one_learner(
+        fused_replay_loop,
         spec,
         networks,
-        *batched[:2],
-        batched[2],
-        batched[3],
-        hp,
+        agent,
+        buffer,
+        bits,
+        num_replays,
+        hparams,
         interpret=interpret,
     )
+
+
+def one_learner(loop, spec, networks, agent, buffer, bits, num_replays, hparams, **kw):
+    """A batched drop-in ``loop`` called for one learner (a batch of one)."""
+    batched = jax.tree.map(lambda x: x[None], (agent, buffer, bits, num_replays))
+    hp = jax.tree.map(lambda x: jnp.asarray(x)[None], hparams)
+    agents, ok = loop(spec, networks, *batched, hp, **kw)
     return jax.tree.map(lambda x: x[0], agents), ok[0]
