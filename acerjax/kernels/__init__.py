@@ -13,6 +13,9 @@ Each kernel sits beside the reference it implements and is tested against it
 - :mod:`acerjax.kernels.replay` — the ν(t) replay steps of one environment
   step for every learner in one launch; reference the learner's XLA replay
   loop (:func:`acerjax.acer.make_replay_step`).
+- :mod:`acerjax.kernels.replay_chunked` — the same replay loop as four
+  launches per replay step on a (learner, hidden chunk) grid, for networks
+  of any width; same reference.
 
 The fused replay is chosen with ``AcerConfig(replay_impl="pallas")``; its
 entry points are also exported here. The modules are imported on demand, on
@@ -32,6 +35,9 @@ _EXPORTS = {
     "fused_replay_loop": "acerjax.kernels.replay_layout",
     "fused_replay_one": "acerjax.kernels.replay_layout",
     "make_spec": "acerjax.kernels.replay_layout",
+    "chunked_replay_loop": "acerjax.kernels.replay_chunked",
+    "chunked_replay_one": "acerjax.kernels.replay_chunked",
+    "make_chunked_spec": "acerjax.kernels.replay_chunked",
 }
 __all__ = sorted(_EXPORTS)
 
