@@ -207,7 +207,7 @@ class FusedState(NamedTuple):
     scalars: jax.Array
 
 
-class _Block(NamedTuple):
+class WindowBlock(NamedTuple):
     """Window rows ``offset + b R + [0, R)`` of one learner."""
 
     obs: jax.Array  # [R, O]
@@ -270,7 +270,7 @@ def _kernel(spec: FusedReplaySpec, *refs):
         index = first + jnp.minimum(cols2d, count - 1)
         return jnp.where(mask, data_ref[physical[:, None], index], 0.0)
 
-    def load_block(offset, b) -> _Block:
+    def load_block(offset, b) -> WindowBlock:
         logical = offset + b * R + rows
         physical = (oldest + logical) % spec.capacity
         if spec.discrete:
@@ -283,7 +283,7 @@ def _kernel(spec: FusedReplaySpec, *refs):
         terminated = data_ref[physical, cols["terminated"]] > 0.5
         truncated = data_ref[physical, cols["truncated"]] > 0.5
         newest = logical == size - 1
-        return _Block(
+        return WindowBlock(
             obs=load_columns(physical, cols["obs"], obs_size, obs_cols, obs_mask),
             next_obs=load_columns(
                 physical, cols["next_obs"], obs_size, obs_cols, obs_mask

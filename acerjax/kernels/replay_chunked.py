@@ -56,6 +56,7 @@ from acerjax.kernels.replay import (
     HYPER_FIELDS,
     FusedReplaySpec,
     FusedState,
+    WindowBlock,
     next_power_of_two,
 )
 from acerjax.kernels.replay_layout import (
@@ -131,19 +132,7 @@ def make_chunked_spec(
     )
 
 
-class _Block(NamedTuple):
-    """Window rows ``offset + b R + [0, R)`` of one learner."""
-
-    obs: jax.Array  # [R, O]
-    next_obs: jax.Array  # [R, O]
-    action: jax.Array  # [R] (softmax) or [R, A]
-    log_prob: jax.Array  # [R]
-    reward: jax.Array  # [R]
-    terminated: jax.Array  # [R] bool
-    ended: jax.Array  # [R] bool
-
-
-def _load_block(spec: ChunkedSpec, data_ref, meta_ref, offset, b) -> _Block:
+def _load_block(spec: ChunkedSpec, data_ref, meta_ref, offset, b) -> WindowBlock:
     """Block ``b`` of the window at logical ``offset``, gathered from the ring."""
     R, cols = spec.block_rows, spec.columns()
     oldest, size = meta_ref[0], meta_ref[1]
@@ -165,7 +154,7 @@ def _load_block(spec: ChunkedSpec, data_ref, meta_ref, offset, b) -> _Block:
     truncated = data_ref[physical, cols["truncated"]] > 0.5
     newest = logical == size - 1
     obs_size, obs_pad = spec.observation_size, spec.obs_pad
-    return _Block(
+    return WindowBlock(
         obs=columns(cols["obs"], obs_size, obs_pad),
         next_obs=columns(cols["next_obs"], obs_size, obs_pad),
         action=action,
@@ -722,14 +711,5 @@ def chunked_replay_one(
     still shares each launch. ``bits`` is ``[S, 2]``, ``num_replays`` a
     scalar; returns ``(agent, ok)`` with ``ok`` a bool scalar.
     """
-    return one_learner(
-        chunked_replay_loop,
-        spec,
-        networks,
-        agent,
-        buffer,
-        bits,
-        num_replays,
-        hparams,
-        interpret=interpret,
-    )
+    args = (agent, buffer, bits, num_replays, hparams)
+    return one_learner(chunked_replay_loop, spec, networks, *args, interpret=interpret)

@@ -303,17 +303,8 @@ def fused_replay_one(
     ``bits`` is ``[S, 2]``, ``num_replays`` a scalar; returns
     ``(agent, ok)`` with ``ok`` a bool scalar.
     """
-    return one_learner(
-        fused_replay_loop,
-        spec,
-        networks,
-        agent,
-        buffer,
-        bits,
-        num_replays,
-        hparams,
-        interpret=interpret,
-    )
+    args = (agent, buffer, bits, num_replays, hparams)
+    return one_learner(fused_replay_loop, spec, networks, *args, interpret=interpret)
 
 
 def one_learner(loop, spec, networks, agent, buffer, bits, num_replays, hparams, **kw):

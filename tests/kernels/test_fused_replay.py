@@ -1,4 +1,10 @@
-"""The fused replay kernel (interpret mode) against the XLA replay loop.
+"""The Pallas replays (interpret mode) against the XLA replay loop.
+
+Both drop-ins, the fused kernel (``fused_replay_loop``, one launch) and the
+chunked kernels (``chunked_replay_loop``, four launches per replay step; the
+hidden layers of 6 and 7 units in chunks of 4, so every forward, gradient
+and fixed-point sum spans two programs and a padded unit), pass the same
+tests.
 
 The reference is the learner's replay loop: a ``lax.scan`` of
 ``acerjax.acer.make_replay_step`` over the
@@ -37,6 +43,11 @@ from acerjax.acer import (
 )
 from acerjax.acer.step_rules import FixedPointRule
 from acerjax.envs.base import BoxActions, DiscreteActions
+from acerjax.kernels.replay_chunked import (
+    chunked_replay_loop,
+    chunked_replay_one,
+    make_chunked_spec,
+)
 from acerjax.kernels.replay_layout import (
     fused_replay_loop,
     fused_replay_one,
@@ -156,27 +167,35 @@ def _reference(discrete: bool, flat: bool):
     return jax.jit(jax.vmap(loop))
 
 
-@functools.cache
-def _fused(discrete: bool, flat: bool):
-    policy, nets = _problem(discrete, flat)
+def _spec(kernel: str, discrete: bool):
+    """``(spec, nets, loop, one)`` of a drop-in for the test problem."""
+    policy, nets = _problem(discrete, True)
     # Softmax: windows span up to three blocks of 2 rows; Gaussian: one
     # block of 8 holds the whole window (K_MAX + 1 = 6 rows).
-    block_rows = 2 if discrete else 8
-    spec = make_spec(
-        nets,
-        policy,
+    sizes = dict(
         k_max=K_MAX,
         capacity=CAPACITY,
         num_steps=STEPS,
-        block_rows=block_rows,
+        block_rows=2 if discrete else 8,
     )
+    if kernel == "fused":
+        spec = make_spec(nets, policy, **sizes)
+        return spec, nets, fused_replay_loop, fused_replay_one
+    spec = make_chunked_spec(nets, policy, chunk=4, **sizes)
+    return spec, nets, chunked_replay_loop, chunked_replay_one
+
+
+@functools.cache
+def _kernel(kernel: str, discrete: bool):
+    spec, nets, loop, _ = _spec(kernel, discrete)
 
     def run(agents, buffers, bits, num_replays, hp):
-        return fused_replay_loop(
-            spec, nets, agents, buffers, bits, num_replays, hp, interpret=True
-        )
+        return loop(spec, nets, agents, buffers, bits, num_replays, hp, interpret=True)
 
     return jax.jit(run)
+
+
+KERNELS = ("fused", "chunked")
 
 
 def _inputs(discrete: bool, flat: bool, seed: int = 0):
@@ -199,12 +218,13 @@ def _assert_close(actual, expected):
             np.testing.assert_allclose(a, e, rtol=RTOL, atol=ATOL)
 
 
+@pytest.mark.parametrize("kernel", KERNELS)
 @pytest.mark.parametrize("discrete", [True, False])
-def test_one_replay_step_equals_the_reference(discrete):
+def test_one_replay_step_equals_the_reference(kernel, discrete):
     agents, buffers, bits, hp = _inputs(discrete, True)
     num = jnp.array([1, 1, 1], jnp.int32)
     expected = _reference(discrete, True)(agents, buffers, bits, num, hp)
-    actual, ok = _fused(discrete, True)(agents, buffers, bits, num, hp)
+    actual, ok = _kernel(kernel, discrete)(agents, buffers, bits, num, hp)
     _assert_close(actual, expected)
     assert ok.tolist() == [True, True, True]
     # The step moved every learner's actor and critic (not a comparison of
@@ -216,8 +236,9 @@ def test_one_replay_step_equals_the_reference(discrete):
         assert bool(jnp.all(jnp.any(new != old, axis=1)))
 
 
+@pytest.mark.parametrize("kernel", KERNELS)
 @pytest.mark.parametrize("discrete", [True, False])
-def test_replay_loop_equals_the_reference(discrete):
+def test_replay_loop_equals_the_reference(kernel, discrete):
     """ν replay steps per learner (ν differs by learner) in one launch."""
     agents, buffers, bits, hp = _inputs(discrete, True, seed=1)
     num = jnp.array([STEPS, 3, 0], jnp.int32)
@@ -228,7 +249,7 @@ def test_replay_loop_equals_the_reference(discrete):
     )
     assert int(ks[1, 3]) == K_MAX
     expected = _reference(discrete, True)(agents, buffers, bits, num, hp)
-    actual, ok = _fused(discrete, True)(agents, buffers, bits, num, hp)
+    actual, ok = _kernel(kernel, discrete)(agents, buffers, bits, num, hp)
     _assert_close(actual, expected)
     assert ok.tolist() == [True, True, True]
     # Learner 2 ran no replay step: bit-identical.
@@ -240,13 +261,14 @@ def test_replay_loop_equals_the_reference(discrete):
     assert int(opt.count[0] + opt.num_periods[0] + opt.num_halvings[0]) > 0
 
 
-def test_non_finite_learner_is_flagged_alone():
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_non_finite_learner_is_flagged_alone(kernel):
     agents, buffers, bits, hp = _inputs(True, True, seed=3)
     poisoned = agents.critic_params.at[1, 0].set(jnp.nan)
     agents = agents.replace(critic_params=poisoned)
     num = jnp.array([2, 2, 2], jnp.int32)
     expected = _reference(True, True)(agents, buffers, bits, num, hp)
-    actual, ok = _fused(True, True)(agents, buffers, bits, num, hp)
+    actual, ok = _kernel(kernel, True)(agents, buffers, bits, num, hp)
     reference_ok = jax.vmap(
         lambda a: (
             all_finite((a.actor_params, a.critic_params))
@@ -263,27 +285,20 @@ def test_non_finite_learner_is_flagged_alone():
     )
 
 
-def test_unbatched_drop_in_under_vmap_is_the_batched_call():
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_unbatched_drop_in_under_vmap_is_the_batched_call(kernel):
     """The per-learner form (as the learner's vmapped replay loop calls it)."""
-    policy, nets = _problem(True, True)
-    spec = make_spec(
-        nets,
-        policy,
-        k_max=K_MAX,
-        capacity=CAPACITY,
-        num_steps=STEPS,
-        block_rows=2,
-    )
+    spec, nets, _, one_learner = _spec(kernel, True)
 
     def one(agent, buffer, bits, num_replays, hp):
-        return fused_replay_one(
+        return one_learner(
             spec, nets, agent, buffer, bits, num_replays, hp, interpret=True
         )
 
     agents, buffers, bits, hp = _inputs(True, True, seed=1)
     num = jnp.array([STEPS, 3, 0], jnp.int32)
     got, ok = jax.jit(jax.vmap(one))(agents, buffers, bits, num, hp)
-    expected, expected_ok = _fused(True, True)(agents, buffers, bits, num, hp)
+    expected, expected_ok = _kernel(kernel, True)(agents, buffers, bits, num, hp)
     assert ok.tolist() == expected_ok.tolist()
     for a, e in zip(jax.tree.leaves(got), jax.tree.leaves(expected), strict=True):
         np.testing.assert_array_equal(a, e)
