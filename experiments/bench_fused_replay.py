@@ -389,9 +389,11 @@ def main() -> None:
     chunked = tuple(
         tuple(int(v) for v in setting.split("x")) for setting in args.chunked.split(",")
     )
-    names = args.programs.split(",")
-    names += [f"chunked_{c}x{w}" for c, w in chunked if "chunked" in names]
-    names = [name for name in names if name != "chunked"]
+    names = []  # "chunked" stands for its settings, in the order given
+    for name in args.programs.split(","):
+        names += (
+            [f"chunked_{c}x{w}" for c, w in chunked] if name == "chunked" else [name]
+        )
     # Compared with xla after one environment step: the fused drop-in and
     # the first chunked setting.
     first_chunked = [n for n in names if n.startswith("chunked_")][:1]
