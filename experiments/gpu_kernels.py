@@ -44,6 +44,8 @@ import jax
 from bench_replay import PRESETS, make_benchmarks
 from hlo_kernels import kernel_summary, loop_body_kernels, loop_body_listing
 
+from acerjax.acer.replay_step import WINDOW_BLOCK
+
 H100 = pathlib.Path(__file__).parent / "gpu_targets" / "h100_sxm.txtpb"
 
 
@@ -146,6 +148,7 @@ def count_kernels(
     device: jax.Device,
     *,
     steps: int = 8,
+    window_block: int = WINDOW_BLOCK,
     dump: pathlib.Path | None = None,
 ) -> list[dict]:
     """One row per program (replay step, floor) and learner count.
@@ -155,7 +158,9 @@ def count_kernels(
     an ``error`` if XLA could not compile it for the target). The scan length
     does not change the body, so a short one compiles faster.
     """
-    replay_fn, floor_fn, make_inputs = make_benchmarks(PRESETS[preset], steps)
+    replay_fn, floor_fn, make_inputs = make_benchmarks(
+        PRESETS[preset], steps, window_block
+    )
     rows = []
     for n in learners:
         inputs = make_inputs(n)
@@ -195,6 +200,12 @@ def main() -> None:
     parser.add_argument(
         "--target", default=str(H100), help="CUDA target-config file, or 'cpu'"
     )
+    parser.add_argument(
+        "--window-block",
+        type=int,
+        default=WINDOW_BLOCK,
+        help="window rows per block (K_max + 1: the whole window, the GPU's default)",
+    )
     parser.add_argument("--json", default=None)
     parser.add_argument("--dump", default=None, help="folder: HLO and kernel lists")
     args = parser.parse_args()
@@ -210,6 +221,7 @@ def main() -> None:
         learners,
         device,
         steps=args.steps,
+        window_block=args.window_block,
         dump=pathlib.Path(args.dump) if args.dump else None,
     )
     if args.json:
