@@ -459,7 +459,7 @@ def main() -> None:
                 moved = n * (2 * 16 * params + 2 * rows_eval * spec.row_size * 4)
                 row["fused_flops_per_s"] = total / row["fused_s"]
                 row["fused_bytes_per_s"] = moved / row["fused_s"]
-            for name in (n for n in names if n != "floor"):
+            for name in (p for p in names if p != "floor"):
                 if f"{name}_s" in row and "floor_s" in row:
                     row[f"{name}_over_floor"] = row[f"{name}_s"] / row["floor_s"]
             rows.append(row)

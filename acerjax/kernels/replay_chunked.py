@@ -545,18 +545,21 @@ def _f32(shape) -> jax.ShapeDtypeStruct:
     return jax.ShapeDtypeStruct(tuple(shape), jnp.float32)
 
 
-def _partial_shapes(spec: ChunkedSpec, num_learners: int, points: int):
-    w, a = spec.window_rows, spec.action_pad
-    mu = _f32((num_learners, spec.num_chunks(False), points, w, a))
-    v = _f32((num_learners, spec.num_chunks(True), 2, 2, w))
-    return mu, v
+def _mu_shape(spec: ChunkedSpec, num_learners: int, points: int):
+    """Partial μ at ``points`` actor points: ``[L, C_A, points, W, A]``."""
+    shape = (spec.num_chunks(False), points, spec.window_rows, spec.action_pad)
+    return _f32((num_learners, *shape))
+
+
+def _v_shape(spec: ChunkedSpec, num_learners: int):
+    """Partial V̄ at (ν, ν*) on s and s′: ``[L, C_C, 2, 2, W]``."""
+    return _f32((num_learners, spec.num_chunks(True), 2, 2, spec.window_rows))
 
 
 def window_partials(spec, tiles, critic, window, step, *, interpret=False):
     """Partial μ at (θ, θ*) or V̄ at (ν, ν*) on window ``step`` (one launch)."""
     num_learners = tiles.w1.shape[0]
-    mu, v = _partial_shapes(spec, num_learners, 2)
-    shape = v if critic else mu
+    shape = _v_shape(spec, num_learners) if critic else _mu_shape(spec, num_learners, 2)
     (out,) = _call(
         functools.partial(_partials_kernel, spec, critic),
         "replay_partials",
@@ -605,12 +608,13 @@ def replay_step_chunked(
             + [(_f32((num_learners, grid[1], _NUM_SUM_SLOTS)), True)],
             interpret,
         )
-        mu_next, v_next = _partial_shapes(spec, num_learners, 2)
-        if critic:
-            parts = [(v_next, True)]
-        else:
-            mu_one, _ = _partial_shapes(spec, num_learners, 1)
-            parts = [(mu_one, True), (mu_next, True)]
+        if critic:  # V̄ at (ν′, ν*′) on the next window
+            parts = [(_v_shape(spec, num_learners), True)]
+        else:  # μ at θ′ on this window, at (θ′, θ*′) on the next
+            parts = [
+                (_mu_shape(spec, num_learners, 1), True),
+                (_mu_shape(spec, num_learners, 2), True),
+            ]
         out = _call(
             functools.partial(_step_kernel, spec, critic),
             f"replay_{name}_step",
